@@ -1,0 +1,428 @@
+"""The command-line front end shared by ``2d.py`` and ``quadrotor.py``.
+
+Flow: parse and validate (every mistake is one line on stderr and exit
+status 2) -> build the question's runs -> simulate -> table, JSON, figures,
+meshcat animation.
+
+Exit status: 0 all runs finished; 1 a run could not be made (e.g. an
+unimplemented stub in a student release); 2 a command-line mistake;
+3 at least one run diverged (its row says so, the others still ran).
+"""
+import argparse
+import json
+import math
+import os
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import experiments as ex
+from . import validation
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_DIVERGED = 0, 1, 2, 3
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, but an error is one line on stderr (plus the --help hint) and exit 2."""
+
+    def error(self, message):
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see --help)\n")
+
+
+# ------------------------------------------------------------- value types
+def _number(text):
+    try:
+        return validation.finite_float("value", text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}") from None
+
+
+def _question_type(choices):
+    def parse(text):
+        try:
+            q = int(text)
+        except ValueError:
+            q = None
+        if q not in choices:
+            allowed = ", ".join(str(c) for c in choices)
+            raise argparse.ArgumentTypeError(f"must be one of {allowed}, got {text!r}")
+        return q
+    return parse
+
+
+def _seed(text):
+    try:
+        s = int(text)
+    except ValueError:
+        s = -1
+    if s < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
+    return s
+
+
+@dataclass
+class Option:
+    """A command-line option: flags, argparse keywords, and the builder keyword it feeds."""
+    dest: str
+    flags: tuple
+    kwargs: dict
+    count: int = None            # exact number of values, checked with a clear message
+    names: str = ""              # the values' names, for that message
+
+
+def _options(vehicle):
+    controllers = ("lqr", "cascaded") if vehicle == "2d" else ("cascaded", "integral", "l1")
+    dim = 2 if vehicle == "2d" else 3
+    gain_help = ("position/attitude gains K_P K_D K_Ptau K_Dtau (hint ranges 1-10 and "
+                 "10-200; default %s)" % " ".join(f"{g:g}" for g in
+                                                   (ex.GAINS_2D if dim == 2 else ex.GAINS_3D)["tuned"]))
+    opts = [
+        Option("setpoint", ("--setpoint",), dict(nargs="+", type=_number, metavar="X",
+               help="setpoint position [x y] (m); default 1 1"), 2, "X Y"),
+        Option("gains", ("--gains",), dict(nargs="+", type=_number, metavar="K",
+               help=gain_help), 4, "KP KD KPtau KDtau"),
+        Option("Q", ("--Q",), dict(nargs="+", type=_number, metavar="q",
+               help="LQR state weights, diagonal of Q for [x y vx vy theta omega]; default "
+                    + " ".join(f"{q:g}" for q in ex.LQR_Q)), 6, "6 diagonal values"),
+        Option("R", ("--R",), dict(nargs="+", type=_number, metavar="r",
+               help="LQR input weights, diagonal of R for [T/m-g, tau/J]; default "
+                    + " ".join(f"{r:g}" for r in ex.LQR_R)), 2, "2 diagonal values"),
+        Option("theta0", ("--theta0",), dict(type=_number, metavar="RAD",
+               help="initial angle theta0 (rad, |theta0| < pi/2); the question compares pi/3")),
+        Option("controller", ("--controller",), dict(choices=controllers,
+               help="controller: " + ", ".join(controllers))),
+        Option("no_ad", ("--no-ad",), dict(action="store_true", default=None,
+               help="track the figure-8 without the acceleration feed-forward a_d")),
+        Option("no_vd", ("--no-vd",), dict(action="store_true", default=None,
+               help="track the figure-8 without the velocity reference v_d")),
+        Option("total_time", ("--total-time",), dict(type=_number, metavar="S",
+               help=f"horizon total_time (s), in (0, {validation.MAX_TOTAL_TIME:g}]; "
+                    f"default {'2 pi' if dim == 2 else '3 pi'}")),
+        Option("reference", ("--reference",), dict(choices=("poly", "naive"),
+               help="poly: degree-8 rest-to-rest polynomial; naive: p = [t/T, 0]")),
+        Option("feedforward", ("--feedforward",), dict(choices=("flat", "zero"),
+               help="flat: differential-flatness omega_d, tau_d; zero: omega_d = tau_d = 0")),
+        Option("task", ("--task",), dict(choices=("setpoint", "spiral"),
+               help="setpoint [1, 1, 1] or the spiral [sin 2t, cos 2t - 1, 0.5 t]")),
+        Option("yaw", ("--yaw",), dict(choices=("zero", "ramp"),
+               help="desired yaw: zero, or the ramp (t/total_time) pi/3")),
+        Option("ki", ("--ki",), dict(type=_number, metavar="K_I",
+               help=f"integral gain K_I (default {ex.BEST_KI:g}, the best of "
+                    + ", ".join(f"{k:g}" for k in ex.KI_VALUES) + ")")),
+        Option("disturbance", ("--disturbance",), dict(choices=tuple(ex.DISTURBANCES),
+               help="none; constant [0.5, 0.5, 1.0]; time [0.5, sin t, cos(sqrt(2) t)] (m/s^2)")),
+        Option("A_s", ("--As",), dict(type=_number, metavar="A_S",
+               help="L1 predictor pole a_s < 0 (A_s = a_s I; default -0.5)")),
+        Option("lpf_alpha", ("--lpf-alpha",), dict(type=_number, metavar="ALPHA",
+               help="L1 low-pass coefficient in [0, 1) (default 0.3)")),
+    ]
+    return opts
+
+
+#: Question texts and the variant options each accepts.
+QUESTIONS = {
+    "2d": {
+        1: ("A-1 model: print pos, vel, theta, omega after steps 0, 10, 20 for "
+            "u = [0.019, 0.023] g with noise off", ()),
+        2: ("A-2 cascaded control: setpoints [1, 1] and [1, 0], with two gain sets",
+            ("setpoint", "gains", "total_time")),
+        3: ("A-3 LQR: setpoints [1, 1] and [1, 0]; R scaled by 0.1 and 10; the Q weight of "
+            "pos/vel against theta/omega changed; theta0 = pi/3 against cascaded control",
+            ("controller", "setpoint", "Q", "R", "theta0", "gains", "total_time")),
+        4: ("A-4 figure-8 tracking; then without a_d; then without a_d and v_d",
+            ("no_ad", "no_vd", "gains", "total_time")),
+        5: ("A-5 polynomial rest-to-rest trajectory with flatness feed-forward, at total_time "
+            "2 pi and 2, against the naive reference and against omega_d = tau_d = 0",
+            ("reference", "feedforward", "total_time", "gains")),
+    },
+    "3d": {
+        1: ("B-1 model: print pos, vel, quaternion, omega after steps 0, 10, 20 for "
+            "u = [0.006, 0.008, 0.010, 0.012] g with noise off", ()),
+        2: ("B-2 cascaded control: setpoint [1, 1, 1] with yaw_d = 0 and yaw_d = "
+            "(t/total_time) pi/3; the spiral with three gain sets",
+            ("task", "yaw", "gains", "total_time")),
+        3: ("B-3 adaptive control: constant disturbance [0.5, 0.5, 1.0] with integral control "
+            "at three K_I (setpoint and spiral); time-variant disturbance [0.5, sin t, "
+            "cos(sqrt(2) t)] with the best K_I and with L1 adaptive control",
+            ("task", "controller", "disturbance", "ki", "A_s", "lpf_alpha", "gains",
+             "total_time")),
+    },
+}
+
+SCRIPT = {"2d": "2d.py", "3d": "quadrotor.py"}
+
+
+def build_parser(vehicle):
+    questions = QUESTIONS[vehicle]
+    lines = [f"  {q}  {text}" for q, (text, _) in questions.items()]
+    parser = OneLineParser(
+        prog=SCRIPT[vehicle],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=("Run one question of the assignment. Without variant options a "
+                     "question runs all of its experiments and prints one table.\n\n"
+                     "questions:\n" + "\n".join(lines)),
+        epilog=("Exit status: 0 all runs finished, 1 a run could not be made, 2 a "
+                "command-line mistake, 3 a run diverged.\nFigures are saved under figures/."))
+    parser.add_argument("question", type=_question_type(tuple(questions)),
+                        help="question number (%s)" % ", ".join(str(q) for q in questions))
+    variant = parser.add_argument_group("variant options (select one run of a question)")
+    used = {dest for _, dests in questions.values() for dest in dests}
+    for opt in _options(vehicle):
+        if opt.dest in used:
+            applies = [str(q) for q, (_, dests) in questions.items() if opt.dest in dests]
+            kwargs = dict(opt.kwargs)
+            kwargs["help"] = kwargs["help"] + f" [question {', '.join(applies)}]"
+            kwargs.setdefault("default", None)
+            variant.add_argument(*opt.flags, dest=opt.dest, **kwargs)
+    shared = parser.add_argument_group("shared options")
+    shared.add_argument("--seed", type=_seed, default=ex.DEFAULT_SEED,
+                        help=f"noise seed (default {ex.DEFAULT_SEED}); the same seed prints "
+                             "the same numbers")
+    shared.add_argument("--no-noise", action="store_true",
+                        help="switch the process noise off (sigma_t = sigma_r = 0)")
+    shared.add_argument("--no-plot", action="store_true", help="do not draw or save figures")
+    shared.add_argument("--show", action="store_true",
+                        help="also open the figures in a window (only with a display)")
+    shared.add_argument("--json", metavar="PATH",
+                        help="write every run's question, variant, params and metrics as JSON")
+    shared.add_argument("--no-vis", action="store_true", help="no meshcat animation")
+    shared.add_argument("--no-wait", action="store_true",
+                        help="send the animation and return at once (do not wait for Enter)")
+    shared.add_argument("--html", metavar="PATH",
+                        help="write the animation as one standalone, offline HTML file")
+    shared.add_argument("--snapshots", nargs="+", type=_number, metavar="T",
+                        help="PNG screenshots of the animation at these simulated times (s), "
+                             "saved under figures/ (needs Chromium)")
+    return parser
+
+
+# -------------------------------------------------------------- validation
+def _writable(path, option):
+    """Fail early (exit 2) if ``path`` cannot be written."""
+    directory = os.path.dirname(os.path.abspath(path))
+    if os.path.isdir(path):
+        return f"argument {option}: {path!r} is a directory"
+    if not os.path.isdir(directory):
+        return f"argument {option}: directory {directory!r} does not exist"
+    existed = os.path.exists(path)
+    try:
+        with open(path, "a"):
+            pass
+    except OSError as exc:
+        return f"argument {option}: cannot write {path!r} ({exc.strerror})"
+    if not existed:
+        os.remove(path)
+    return None
+
+
+def validate(parser, vehicle, args):
+    """Check what argparse cannot; every failure is ``parser.error`` (exit 2)."""
+    questions = QUESTIONS[vehicle]
+    flag_of = {opt.dest: opt.flags[0] for opt in _options(vehicle)}
+    allowed = questions[args.question][1]
+    for opt in _options(vehicle):
+        value = getattr(args, opt.dest, None)
+        if value is None:
+            continue
+        if opt.dest not in allowed:
+            owners = [str(q) for q, (_, d) in questions.items() if opt.dest in d]
+            parser.error(f"argument {opt.flags[0]} belongs to question {' and '.join(owners)} "
+                         f"of {SCRIPT[vehicle]}, not question {args.question}")
+        if opt.count is not None and len(value) != opt.count:
+            parser.error(f"argument {opt.flags[0]}: expected {opt.count} values "
+                         f"({opt.names}), got {len(value)}")
+    try:
+        if args_get(args, "gains") is not None:
+            for name, g in zip(ex.GAIN_NAMES, args.gains):
+                validation.gain(f"{name} in --gains", g)
+        if args_get(args, "total_time") is not None:
+            validation.total_time(args.total_time, "--total-time")
+        if args_get(args, "theta0") is not None:
+            validation.in_interval("--theta0", args.theta0, -math.pi / 2, math.pi / 2,
+                                   low_open=True, high_open=True)
+        if args_get(args, "ki") is not None:
+            validation.gain("--ki", args.ki)
+        if args_get(args, "A_s") is not None and args.A_s >= 0:
+            raise ValueError(f"--As must be negative (a stable predictor), got {args.A_s:g}")
+        if args_get(args, "lpf_alpha") is not None:
+            validation.in_interval("--lpf-alpha", args.lpf_alpha, 0, 1, high_open=True)
+        if args_get(args, "Q") is not None or args_get(args, "R") is not None:
+            _check_lqr(args)
+    except ValueError as exc:
+        parser.error(str(exc))
+    _check_combinations(parser, vehicle, args, flag_of)
+    if args.snapshots:
+        if args.no_vis:
+            parser.error("argument --snapshots: needs the animation, drop --no-vis")
+        horizon = args_get(args, "total_time") or (2 * math.pi if vehicle == "2d" else 3 * math.pi)
+        for t in args.snapshots:
+            if not 0 <= t <= horizon:
+                parser.error(f"argument --snapshots: times must be in [0, {horizon:.4g}] s "
+                             f"(the horizon), got {t:g}")
+    if args.html and args.no_vis:
+        parser.error("argument --html: needs the animation, drop --no-vis")
+    for option, path in (("--json", args.json), ("--html", args.html)):
+        if path:
+            problem = _writable(path, option)
+            if problem:
+                parser.error(problem)
+    if args.question == 1:
+        for name in ("json", "html", "snapshots"):
+            if getattr(args, name):
+                parser.error(f"argument --{name}: question 1 prints the model only "
+                             "(no runs to save)")
+
+
+def args_get(args, name):
+    return getattr(args, name, None)
+
+
+def _check_lqr(args):
+    from .quadrotor_2d import Quadrotor_2D
+    robot = Quadrotor_2D()
+    for name, value, n in (("Q", args.Q, 6), ("R", args.R, 2)):
+        if value is None:
+            continue
+        for v in value:
+            if v < 0 or (name == "R" and v == 0):
+                kind = "positive" if name == "R" else "non-negative"
+                raise ValueError(f"--{name} values must be {kind} (LQR needs Q positive "
+                                 f"semidefinite, R positive definite), got {v:g}")
+        setattr(robot, f"{name}_lqr", value)
+    try:
+        robot.K_lqr
+    except ValueError:
+        raise ValueError("--Q/--R: no stabilising LQR gain for these weights (every "
+                         "state needs a weight the controller can see, e.g. Q > 0)") from None
+
+
+def _check_combinations(parser, vehicle, args, flag_of):
+    """Options that only make sense with a certain controller."""
+    controller = args_get(args, "controller")
+    if vehicle == "2d" and args.question == 3:
+        controller = controller or "lqr"
+        if controller == "cascaded":
+            for dest in ("Q", "R"):
+                if args_get(args, dest) is not None:
+                    parser.error(f"argument {flag_of[dest]}: applies to --controller lqr")
+        elif args_get(args, "gains") is not None:
+            parser.error("argument --gains: applies to --controller cascaded")
+    if vehicle == "3d" and args.question == 3:
+        controller = controller or "integral"
+        if args_get(args, "ki") is not None and controller != "integral":
+            parser.error("argument --ki: applies to --controller integral")
+        for dest in ("A_s", "lpf_alpha"):
+            if args_get(args, dest) is not None and controller != "l1":
+                parser.error(f"argument {flag_of[dest]}: applies to --controller l1")
+
+
+# ------------------------------------------------------------------ runs
+def build_runs(vehicle, args):
+    """All runs of the question, or the single run the variant options describe."""
+    q = args.question
+    allowed = QUESTIONS[vehicle][q][1]
+    chosen = {dest: getattr(args, dest) for dest in allowed if getattr(args, dest) is not None}
+    if not chosen:
+        return ex.all_runs_2d(q) if vehicle == "2d" else ex.all_runs_3d(q)
+    for dest in ("setpoint", "gains", "Q", "R"):
+        if dest in chosen:
+            chosen[dest] = tuple(chosen[dest])
+    builders = {("2d", 2): ex.q2_2d, ("2d", 3): ex.q3_2d, ("2d", 4): ex.q4_2d,
+                ("2d", 5): ex.q5_2d, ("3d", 2): ex.q2_3d, ("3d", 3): ex.q3_3d}
+    return [builders[vehicle, q](**chosen)]
+
+
+# ---------------------------------------------------------------- output
+def model_printout(vehicle, out=sys.stdout):
+    """Question 1: the state after steps 0, 10 and 20 of a constant input, noise off."""
+    from . import Quadrotor, Quadrotor_2D
+    if vehicle == "2d":
+        robot = Quadrotor_2D()
+        u = np.array([0.019, 0.023]) * 9.81
+        fields = (("pos", "p"), ("vel", "v"), ("theta", "theta"), ("omega", "omega"))
+    else:
+        robot = Quadrotor()
+        u = np.array([0.006, 0.008, 0.010, 0.012]) * 9.81
+        fields = (("pos", "p"), ("vel", "v"), ("quaternion", "q"), ("omega", "omega"))
+    robot.sigma_t = robot.sigma_r = 0.0
+    blocks = []
+    for i in range(21):
+        robot.dynamics(u)
+        if i % 10 == 0:
+            blocks.append("\n".join(f"{label}: {getattr(robot, name)}" for label, name in fields))
+    print(("\n" + "*" * 40 + "\n").join(blocks), file=out)
+
+
+def _cell(value, fmt="{:.3g}"):
+    return "—" if value is None else fmt.format(value)
+
+
+def format_table(results, vehicle):
+    """One aligned row per run: variant, the parameters that differ, metrics."""
+    axes = ex.AXES[vehicle]
+    keys = []
+    for r in results:
+        keys += [k for k in r.run.params if k not in keys]
+    differing = [k for k in keys
+                 if len({str(r.run.params.get(k, "")) for r in results}) > 1 or len(results) == 1]
+    header = (["variant"] + differing + [f"rise {a} (s)" for a in axes]
+              + [f"overshoot {a} (%)" for a in axes] + [f"RMSE {a} (m)" for a in axes]
+              + ["RMSE (m)", "energy (N^2)", "saturated (%)"])
+    rows = []
+    for r in results:
+        m = r.metrics
+        row = [r.run.variant] + [str(r.run.params.get(k, "")) for k in differing]
+        row += [_cell(m["rise_time"][a]) for a in axes]
+        row += [_cell(m["overshoot_pct"][a], "{:.1f}") for a in axes]
+        row += [_cell(m["rmse"][a], "{:.4f}") for a in axes]
+        row += [_cell(m["rmse"]["combined"], "{:.4f}"), _cell(m["energy"], "{:.4g}"),
+                _cell(None if m["saturation"] is None else 100 * m["saturation"], "{:.1f}")]
+        if r.diverged:
+            row[0] += " (DIVERGED)"
+        rows.append(row)
+    widths = [max(len(str(x)) for x in col) for col in zip(header, *rows)]
+    line = lambda cells: "  ".join(str(c).ljust(w) for c, w in zip(cells, widths)).rstrip()
+    out = [line(header), line(["-" * w for w in widths])] + [line(row) for row in rows]
+    return "\n".join(out)
+
+
+def main(vehicle, argv=None):
+    """Entry point of both scripts; returns the exit status."""
+    parser = build_parser(vehicle)
+    args = parser.parse_args(argv)
+    validate(parser, vehicle, args)
+    if args.question == 1:
+        model_printout(vehicle)
+        return EXIT_OK
+    from . import plotting
+    if not args.no_plot:
+        plotting.use_backend(args.show)
+    try:
+        runs = build_runs(vehicle, args)
+        results = []
+        for run in runs:
+            result = ex.execute(run, seed=args.seed, noise=not args.no_noise)
+            if result.diverged:
+                print(f"{SCRIPT[vehicle]}: run {run.variant}: {result.diverged}", file=sys.stderr)
+            results.append(result)
+    except NotImplementedError as exc:
+        print(f"{SCRIPT[vehicle]}: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    title = QUESTIONS[vehicle][args.question][0]
+    noise = "noise off" if args.no_noise else f"noise on, seed {args.seed}"
+    print(f"{SCRIPT[vehicle]} question {args.question}: {title} ({noise})\n")
+    print(format_table(results, vehicle))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump([r.as_json() for r in results], f, indent=2)
+        print(f"\nJSON written to {args.json}")
+    if not args.no_plot:
+        paths = [plotting.plot_run(r) for r in results]
+        print(f"\nfigures: {', '.join(str(p) for p in paths)}")
+        if args.show and plotting.display_available():
+            plotting.show()
+    if not args.no_vis:
+        from . import visualize
+        visualize.present(results, args, out=sys.stdout, err=sys.stderr)
+    return EXIT_DIVERGED if any(r.diverged for r in results) else EXIT_OK

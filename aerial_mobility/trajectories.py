@@ -1,0 +1,214 @@
+"""Reference trajectories and the 2D differential-flatness feed-forward.
+
+A trajectory answers ``update(t)`` with a :class:`Reference`: desired position
+``p``, velocity ``v``, acceleration ``a`` and, where defined, jerk ``j`` and
+snap ``s`` (all world frame, SI units), plus the desired yaw for 3D.
+Each works for a scalar time or an array of times (then every field gets a
+leading time axis), so the plots and metrics can sample a whole run at once.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Reference:
+    """Desired state at one time (or at a vector of times)."""
+    p: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    j: np.ndarray = None
+    s: np.ndarray = None
+    yaw: float = 0.0
+    omega_d: float = 0.0      # 2D attitude-rate feed-forward (rad/s)
+    tau_d: float = 0.0        # 2D angular-acceleration feed-forward (rad/s^2)
+
+
+def _stack(*components):
+    """Stack per-axis components (scalars or arrays over time) on the last axis."""
+    return np.stack(np.broadcast_arrays(*components), axis=-1).astype(float)
+
+
+class Setpoint:
+    """Constant position ``p`` with zero derivatives; ``yaw`` constant or a callable of t."""
+
+    def __init__(self, p, yaw=0.0):
+        self.p = np.asarray(p, dtype=float)
+        self.yaw = yaw
+        self.step_target = self.p
+
+    def update(self, t):
+        zero = np.zeros_like(self.p) + 0.0 * np.asarray(t, dtype=float)[..., None]
+        yaw = self.yaw(t) if callable(self.yaw) else self.yaw
+        return Reference(self.p + zero, zero, zero, zero, zero, yaw)
+
+
+class YawRamp:
+    """Yaw growing linearly from 0 to ``final`` (rad) over ``duration`` (s)."""
+
+    def __init__(self, final, duration):
+        self.final, self.duration = final, duration
+
+    def __call__(self, t):
+        return (np.asarray(t, dtype=float) / self.duration) * self.final
+
+
+class Figure8:
+    """The 2D figure-8 of A-4: ``p = [sin t, 0.5 cos(2t + pi/2)]``."""
+    step_target = None
+
+    def update(self, t):
+        t = np.asarray(t, dtype=float)
+        # BEGIN SOLUTION
+        phase = 2 * t + np.pi / 2
+        p = _stack(np.sin(t), 0.5 * np.cos(phase))
+        v = _stack(np.cos(t), -np.sin(phase))
+        a = _stack(-np.sin(t), -2 * np.cos(phase))
+        j = _stack(-np.cos(t), 4 * np.sin(phase))
+        s = _stack(np.sin(t), 8 * np.cos(phase))
+        # END SOLUTION
+        return Reference(p, v, a, j, s)
+
+
+class Spiral:
+    """The 3D spiral of B-2: ``p = [sin 2t, cos 2t - 1, 0.5 t]``."""
+
+    step_target = None
+
+    def __init__(self, yaw=0.0):
+        self.yaw = yaw
+
+    def update(self, t):
+        t = np.asarray(t, dtype=float)
+        # BEGIN SOLUTION
+        p = _stack(np.sin(2 * t), np.cos(2 * t) - 1, 0.5 * t)
+        v = _stack(2 * np.cos(2 * t), -2 * np.sin(2 * t), 0.5 + 0 * t)
+        a = _stack(-4 * np.sin(2 * t), -4 * np.cos(2 * t), 0 * t)
+        # END SOLUTION
+        yaw = self.yaw(t) if callable(self.yaw) else self.yaw
+        return Reference(p, v, a, yaw=yaw)
+
+
+def rest_to_rest_coefficients():
+    """Coefficients ``c_0..c_8`` of the degree-8 polynomial ``s(tau)`` on [0, 1].
+
+    Boundary conditions (A-5): ``s(0) = s'(0) = s''(0) = s'''(0) = 0`` and
+    ``s(1) = 1, s'(1) = ... = s''''(1) = 0``: nine conditions, nine unknowns.
+    """
+    # BEGIN SOLUTION
+    n = 9
+    rows, rhs = [], []
+    for k in range(4):                      # derivatives 0..3 vanish at tau = 0
+        row = np.zeros(n)
+        row[k] = np.prod(np.arange(1, k + 1))
+        rows.append(row)
+        rhs.append(0.0)
+    for k in range(5):                      # value 1, derivatives 1..4 vanish at tau = 1
+        row = np.array([_falling(i, k) for i in range(n)], dtype=float)
+        rows.append(row)
+        rhs.append(1.0 if k == 0 else 0.0)
+    return np.linalg.solve(np.array(rows), np.array(rhs))
+    # END SOLUTION
+
+
+def _falling(i, k):
+    """``d^k/dtau^k tau^i`` at tau = 1: the falling factorial i (i-1) ... (i-k+1)."""
+    return float(np.prod(np.arange(i - k + 1, i + 1))) if i >= k else 0.0
+
+
+class RestToRest:
+    """Degree-8 polynomial from ``start`` to ``end`` in ``duration`` seconds (A-5).
+
+    Along the straight line ``start + s(t/T) (end - start)``; held at ``end``
+    after ``T``. Supplies p, v, a, jerk and snap.
+    """
+
+    def __init__(self, duration, start=(0.0, 0.0), end=(1.0, 0.0)):
+        self.T = float(duration)
+        self.start = np.asarray(start, dtype=float)
+        self.delta = np.asarray(end, dtype=float) - self.start
+        self.step_target = np.asarray(end, dtype=float)
+        c = rest_to_rest_coefficients()
+        # derivative k of s(tau), as polynomial coefficients (highest first, for polyval)
+        self._derivs = [np.polyder(c[::-1], k) if k else c[::-1] for k in range(5)]
+
+    def scalar(self, t, k):
+        """k-th time derivative of the scalar profile at ``t``."""
+        tau = np.clip(np.asarray(t, dtype=float) / self.T, 0.0, 1.0)
+        value = np.polyval(self._derivs[k], tau) / self.T**k   # chain rule: d/dt = (1/T) d/dtau
+        return value
+
+    def update(self, t):
+        p, v, a, j, s = (self.start * (k == 0) + self.scalar(t, k)[..., None] * self.delta
+                         for k in range(5))
+        return Reference(p, v, a, j, s)
+
+
+class NaiveLine:
+    """The naive reference of A-5: ``p = [t/T, 0]``, ``v = [1/T, 0]`` (no smoothness)."""
+
+    def __init__(self, duration):
+        self.T = float(duration)
+        self.step_target = np.array([1.0, 0.0])
+
+    def update(self, t):
+        t = np.asarray(t, dtype=float)
+        zero = 0.0 * t
+        p = _stack(t / self.T, zero)
+        v = _stack(1.0 / self.T + zero, zero)
+        return Reference(p, v, _stack(zero, zero), _stack(zero, zero), _stack(zero, zero))
+
+
+def flatness_2d(a, j, s, g):
+    """Problem A-5: feed-forward ``(theta, omega_d, tau_d)`` of the planar quadrotor.
+
+    Differential flatness: the thrust direction ``y = (a - g_vec)/|a - g_vec|``
+    with ``g_vec = [0, -g]``; ``theta = -atan2(y_x, y_y)``; ``T/m = (a - g_vec) . y``;
+    body x axis ``x = [cos theta, sin theta]``; ``omega_d = -(j . x)/(T/m)``;
+    ``tau_d = -(s . x + 2 (j . y) omega_d)/(T/m)`` (an angular acceleration).
+
+    Parameters
+    ----------
+    a, j, s : array_like (..., 2)
+        Acceleration (m/s^2), jerk (m/s^3) and snap (m/s^4) of the reference.
+    g : float
+        Gravity (m/s^2).
+    """
+    # BEGIN SOLUTION
+    a, j, s = (np.asarray(x, dtype=float) for x in (a, j, s))
+    f = a - np.array([0.0, -g])
+    thrust = np.linalg.norm(f, axis=-1)                 # T/m = (a - g_vec) . y = |a - g_vec|
+    y = f / thrust[..., None]
+    theta = -np.arctan2(y[..., 0], y[..., 1])
+    x = np.stack([np.cos(theta), np.sin(theta)], axis=-1)
+    omega_d = -np.sum(j * x, axis=-1) / thrust
+    tau_d = -(np.sum(s * x, axis=-1) + 2 * np.sum(j * y, axis=-1) * omega_d) / thrust
+    return theta, omega_d, tau_d
+    # END SOLUTION
+
+
+class WithoutTerms:
+    """A trajectory with some reference terms set to zero (A-4: no a_d, no v_d)."""
+
+    def __init__(self, trajectory, terms):
+        self.trajectory, self.terms = trajectory, tuple(terms)
+        self.step_target = trajectory.step_target
+
+    def update(self, t):
+        ref = self.trajectory.update(t)
+        for name in self.terms:
+            setattr(ref, name, np.zeros_like(getattr(ref, name)))
+        return ref
+
+
+class FlatFeedforward:
+    """A 2D trajectory with the flatness feed-forward ``omega_d, tau_d`` filled in (A-5)."""
+
+    def __init__(self, trajectory, g):
+        self.trajectory, self.g = trajectory, g
+        self.step_target = trajectory.step_target
+
+    def update(self, t):
+        ref = self.trajectory.update(t)
+        _, ref.omega_d, ref.tau_d = flatness_2d(ref.a, ref.j, ref.s, self.g)
+        return ref

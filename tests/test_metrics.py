@@ -1,0 +1,69 @@
+"""Metrics on hand-made signals whose answers are known in closed form."""
+import math
+
+import control
+import numpy as np
+import pytest
+
+from aerial_mobility import metrics
+
+DT = 0.001
+T = np.arange(0, 10, DT)
+
+
+def test_rise_time_of_a_first_order_step_is_tau_ln_9():
+    tau = 0.5
+    y = 2.0 * (1 - np.exp(-T / tau))                     # step of height 2
+    assert metrics.rise_time(T, y, 2.0) == pytest.approx(tau * math.log(9), abs=2 * DT)
+    # same sampled definition as python-control
+    assert metrics.rise_time(T, y, 2.0) == pytest.approx(
+        control.step_info(y, T, yfinal=2.0)["RiseTime"], abs=1e-12)
+
+
+def test_rise_time_relative_to_the_start_and_for_a_negative_step():
+    y = 3.0 - 2.0 * (1 - np.exp(-T))                     # from 3 down to 1
+    assert metrics.rise_time(T, y, 1.0) == pytest.approx(math.log(9), abs=2 * DT)
+    assert metrics.overshoot_pct(y, 1.0) == pytest.approx(-100 * np.exp(-T[-1]), abs=1e-6)
+
+
+def test_overshoot_of_a_second_order_step():
+    zeta, wn = 0.3, 4.0
+    sys = control.tf([wn**2], [1, 2 * zeta * wn, wn**2])
+    _, y = control.step_response(sys, T)
+    expected = 100 * math.exp(-zeta * math.pi / math.sqrt(1 - zeta**2))   # 37.23 %
+    assert metrics.overshoot_pct(y, 1.0) == pytest.approx(expected, abs=0.01)
+    assert metrics.overshoot_pct(y, 1.0) == pytest.approx(
+        control.step_info(y, T, yfinal=1.0)["Overshoot"], abs=1e-9)
+
+
+def test_zero_step_and_unreached_step_give_none():
+    y = np.zeros_like(T)
+    assert metrics.rise_time(T, y, 0.0) is None
+    assert metrics.overshoot_pct(y, 0.0) is None
+    assert metrics.rise_time(T, 0.5 * np.ones_like(T) * (T > 1), 1.0) is None  # never 90 %
+    assert metrics.overshoot_pct(0.5 * (T > 1), 1.0) == pytest.approx(-50.0)
+
+
+def test_energy_rmse_and_saturation():
+    u = np.tile([0.3, 0.4], (10, 1))
+    assert metrics.control_energy(u) == pytest.approx(0.25)
+    p = np.zeros((4, 2))
+    p_d = np.array([[1.0, 0.0], [-1.0, 0.0], [1.0, 2.0], [-1.0, 2.0]])
+    per_axis, combined = metrics.rmse(p, p_d)
+    np.testing.assert_allclose(per_axis, [1.0, math.sqrt(2)])
+    assert combined == pytest.approx(math.sqrt(3))
+    cmd = np.array([[0.1, 0.2], [0.5, 0.2], [0.1, -0.1], [0.1, 0.2]])
+    applied = np.clip(cmd, 0.0, 0.3)
+    assert metrics.saturation_fraction(cmd, applied) == pytest.approx(0.5)
+
+
+def test_run_metrics_marks_zero_step_axes():
+    t = np.arange(0, 3, 0.01)
+    x = 1 - np.exp(-2 * t)
+    p = np.column_stack([x, 0 * t])
+    m = metrics.run_metrics(t, p, np.tile([1.0, 0.0], (len(t), 1)), np.ones((len(t), 2)),
+                            ("x", "y"), step_target=np.array([1.0, 0.0]))
+    assert m["rise_time"]["y"] is None and m["overshoot_pct"]["y"] is None
+    assert m["rise_time"]["x"] == pytest.approx(math.log(9) / 2, abs=0.011)
+    assert m["energy"] == pytest.approx(2.0)
+    assert set(m["rmse"]) == {"x", "y", "combined"}

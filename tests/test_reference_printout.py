@@ -1,0 +1,74 @@
+"""Question 1 of both scripts against the assignment's reference printouts (SPEC section 2)."""
+import re
+
+import numpy as np
+import pytest
+
+# The assignment's numbers (SPEC.md section 2), typed in from the sheet.
+REFERENCE_2D = """
+pos: [0. 0.]
+vel: [0.     0.0545]
+theta: 0.0
+omega: 0.1487801150528891
+pos: [-0.00074911  0.02996508]
+vel: [-0.03744681  0.59866976]
+theta: 0.08182906327908901
+omega: 1.6365812655817802
+pos: [-0.01354985  0.11368547]
+vel: [-0.3000653   1.11769881]
+theta: 0.31243824161106704
+omega: 3.1243824161106697
+"""
+REFERENCE_3D = """
+pos: [0. 0. 0.]
+vel: [0.     0.     0.0327]
+quaternion: [1. 0. 0. 0.]
+omega: [2.97560230e-01 5.01040677e-17 1.54269014e-02]
+pos: [ 2.40553113e-06 -1.28359065e-03  1.79510018e-02]
+vel: [ 2.05606214e-04 -6.41192722e-02  3.56855592e-01]
+quaternion: [9.96644885e-01 8.17371282e-02 1.46189822e-04 4.24186640e-03]
+omega: [3.27313302 0.0136595  0.16969186]
+pos: [ 0.00019429 -0.02303064  0.06606604]
+vel: [ 0.00683764 -0.50468237  0.595935  ]
+quaternion: [0.95145924 0.30734012 0.00232097 0.01618546]
+omega: [6.24783997 0.101806   0.32383767]
+"""
+NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+
+
+def parse(text):
+    """[(label, values)] for every 'label: numbers' line."""
+    rows = []
+    for line in text.splitlines():
+        m = re.match(r"^\s*(\w+):\s*(.*)$", line)
+        if m:
+            rows.append((m.group(1), [float(x) for x in re.findall(NUMBER, m.group(2))]))
+    return rows
+
+
+@pytest.mark.parametrize("script, reference", [("2d.py", REFERENCE_2D),
+                                                ("quadrotor.py", REFERENCE_3D)],
+                         ids=["2d", "3d"])
+def test_question_1_prints_the_reference(run, script, reference):
+    proc = run(script, "1")
+    assert proc.returncode == 0, proc.stderr
+    got, want = parse(proc.stdout), parse(reference)
+    assert [label for label, _ in got] == [label for label, _ in want]
+    for (label, g), (_, w) in zip(got, want):
+        assert len(g) == len(w), label
+        # printed to 8 significant digits: compare to the printing precision
+        np.testing.assert_allclose(g, w, rtol=1e-6, atol=1e-12, err_msg=label)
+    separators = [line for line in proc.stdout.splitlines() if line and set(line) == {"*"}]
+    assert len(separators) == 2                    # three blocks, separated by asterisks
+
+
+def test_printout_from_the_api_matches_to_full_precision():
+    """The same state from the Python API, compared with the sheet's full-precision values."""
+    from aerial_mobility import Quadrotor_2D
+    robot = Quadrotor_2D(seed=1)
+    robot.sigma_t = robot.sigma_r = 0.0
+    for _ in range(21):
+        robot.dynamics(np.array([0.019, 0.023]) * 9.81)
+    assert robot.theta == pytest.approx(0.31243824161106704, rel=1e-12)
+    assert robot.omega == pytest.approx(3.1243824161106697, rel=1e-12)
+    assert robot.step == 21 and robot.t == pytest.approx(0.21)

@@ -1,0 +1,77 @@
+"""Trajectories: boundary conditions, derivatives, flatness feed-forward."""
+import math
+
+import numpy as np
+import pytest
+
+from aerial_mobility import experiments as ex
+from aerial_mobility.trajectories import (Figure8, NaiveLine, RestToRest, Setpoint, Spiral,
+                                          flatness_2d)
+
+
+@pytest.mark.parametrize("T", [2.0, 2 * math.pi])
+def test_polynomial_meets_its_nine_boundary_conditions(T):
+    traj = RestToRest(T)
+    at_start = [float(traj.scalar(0.0, k)) for k in range(4)]       # p, v, a, jerk at 0
+    at_end = [float(traj.scalar(T, k)) for k in range(5)]           # p, v, a, jerk, snap at T
+    np.testing.assert_allclose(at_start, [0, 0, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(at_end, [1, 0, 0, 0, 0], atol=1e-9)
+    ref = traj.update(np.linspace(0.0, T, 401))
+    assert np.all(np.diff(ref.p[:, 0]) >= -1e-12)         # rest to rest without going back
+    np.testing.assert_allclose(ref.p[[0, -1], 0], [0.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(ref.p[:, 1], 0.0)
+
+
+def _finite_difference(f, t, h=1e-5):
+    return (f(t + h) - f(t - h)) / (2 * h)
+
+
+@pytest.mark.parametrize("traj", [Figure8(), Spiral(), RestToRest(2.0), RestToRest(2 * math.pi)],
+                         ids=["figure8", "spiral", "poly2", "poly2pi"])
+def test_each_derivative_is_the_derivative_of_the_one_before(traj):
+    t = np.linspace(0.1, 1.9, 37)
+    names = ["p", "v", "a", "j", "s"] if traj.update(0.0).j is not None else ["p", "v", "a"]
+    for lower, higher in zip(names, names[1:]):
+        fd = _finite_difference(lambda x: getattr(traj.update(x), lower), t)
+        np.testing.assert_allclose(fd, getattr(traj.update(t), higher), atol=1e-4,
+                                   err_msg=f"d{lower}/dt")
+
+
+def test_named_trajectories():
+    ref = Figure8().update(np.array([0.0, math.pi / 2]))
+    np.testing.assert_allclose(ref.p, [[0.0, 0.5 * math.cos(math.pi / 2)],
+                                       [1.0, 0.5 * math.cos(3 * math.pi / 2)]], atol=1e-15)
+    ref = Spiral().update(math.pi / 4)
+    np.testing.assert_allclose(ref.p, [1.0, -1.0, math.pi / 8], atol=1e-15)
+    ref = NaiveLine(2.0).update(np.array([0.0, 1.0]))
+    np.testing.assert_allclose(ref.p, [[0, 0], [0.5, 0]])
+    np.testing.assert_allclose(ref.v, [[0.5, 0], [0.5, 0]])
+    ref = Setpoint([1.0, 0.0]).update(np.arange(3.0))
+    assert ref.p.shape == (3, 2) and np.all(ref.v == 0)
+
+
+def test_flatness_at_hover_and_in_a_steady_turn():
+    theta, omega_d, tau_d = flatness_2d(np.zeros(2), np.zeros(2), np.zeros(2), 9.81)
+    assert theta == 0 and omega_d == 0 and tau_d == 0
+    # a pure sideways acceleration a tilts the thrust: theta = -atan2(a_x, g)
+    theta, _, _ = flatness_2d(np.array([9.81, 0.0]), np.zeros(2), np.zeros(2), 9.81)
+    assert theta == pytest.approx(-math.pi / 4)
+
+
+def test_flatness_is_consistent_with_the_angle_it_implies():
+    """omega_d and tau_d are the first and second derivative of the flat theta(t)."""
+    traj, g = RestToRest(2.0), 9.81
+    t = np.linspace(0.2, 1.8, 33)
+    theta_of = lambda x: flatness_2d(traj.update(x).a, traj.update(x).j, traj.update(x).s, g)[0]
+    omega_of = lambda x: flatness_2d(traj.update(x).a, traj.update(x).j, traj.update(x).s, g)[1]
+    _, omega_d, tau_d = flatness_2d(traj.update(t).a, traj.update(t).j, traj.update(t).s, g)
+    np.testing.assert_allclose(_finite_difference(theta_of, t), omega_d, atol=1e-5)
+    np.testing.assert_allclose(_finite_difference(omega_of, t), tau_d, atol=1e-4)
+
+
+def test_flatness_feedforward_halves_the_rmse_of_the_two_second_run():
+    """A-5: with noise on and a fixed seed, feed-forward cuts the RMSE at least two-fold."""
+    flat = ex.execute(ex.q5_2d("poly", "flat", 2.0), seed=3)
+    zero = ex.execute(ex.q5_2d("poly", "zero", 2.0), seed=3)
+    rmse_flat, rmse_zero = flat.metrics["rmse"]["combined"], zero.metrics["rmse"]["combined"]
+    assert rmse_flat * 2 <= rmse_zero, (rmse_flat, rmse_zero)
