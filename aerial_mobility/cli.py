@@ -422,7 +422,10 @@ def main(vehicle, argv=None):
         print(f"\nfigures: {', '.join(str(p) for p in paths)}")
         if args.show and plotting.display_available():
             plotting.show()
+    vis_ok = True
     if not args.no_vis:
         from . import visualize
-        visualize.present(results, args, out=sys.stdout, err=sys.stderr)
-    return EXIT_DIVERGED if any(r.diverged for r in results) else EXIT_OK
+        vis_ok = visualize.present(results, args, out=sys.stdout, err=sys.stderr)
+    if any(r.diverged for r in results):
+        return EXIT_DIVERGED
+    return EXIT_OK if vis_ok else EXIT_FAILED

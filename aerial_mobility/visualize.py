@@ -28,7 +28,7 @@ import numpy as np
 from .math_utils import quat_to_R
 from .plotting import FIGURE_DIR
 
-VEHICLE_SCALE = 4.0
+VEHICLE_SCALE = 5.0
 ARM = 0.0325 * VEHICLE_SCALE          # drawn arm offset (m)
 COLORS = (0xff6a00, 0x1f77b4, 0x2ca02c, 0x9467bd, 0x8c564b, 0xe377c2, 0x17becf,
           0xbcbd22, 0x7f7f7f, 0xd62728)
@@ -114,9 +114,9 @@ def add_line(vis, points, color, width=2):
                                                                      linewidth=width)))
 
 
-def world_points(log, planar):
+def world_points(p, planar):
     """Positions in the 3D world: the planar (x, y) is drawn as (x, 0, y)."""
-    p = np.asarray(log.p, dtype=float)
+    p = np.asarray(p, dtype=float)
     return np.column_stack([p[:, 0], np.zeros(len(p)), p[:, 1]]) if planar else p
 
 
@@ -124,7 +124,7 @@ def poses(log, planar):
     """4x4 homogeneous transforms (float64) of the vehicle at every logged sample."""
     n = len(log.t)
     T = np.tile(np.eye(4), (n, 1, 1))
-    T[:, :3, 3] = world_points(log, planar)
+    T[:, :3, 3] = world_points(log.p, planar)
     if planar:
         # planar theta turns the body counter-clockwise in (x, y) = world (x, z):
         # a rotation about world y by -theta
@@ -135,33 +135,33 @@ def poses(log, planar):
     return T
 
 
-def set_camera(vis, planar, center):
-    """Look at ``center``; the planar scene is seen face-on from -y."""
-    import meshcat.transformations as tf
-    vis["/Cameras/default"].set_transform(tf.translation_matrix(center))
-    # the camera position lives in the y-up frame ".../rotated": world (x, y, z) = (x, -z, y)
-    offset = [0.0, 0.3, 2.6] if planar else [-1.8, 1.5, 2.2]
-    vis["/Cameras/default/rotated/<object>"].set_property("position", offset)
+def set_camera(vis, planar):
+    """Place the camera; it looks at the world origin, where every run starts.
+
+    The position is given in meshcat's y-up frame ``/Cameras/default/rotated``:
+    world (x, y, z) = (x, -z, y) there. The planar scene is seen face-on from -y.
+    """
+    position = [0.0, 0.0, 3.0] if planar else [-2.6, 2.4, 3.4]
+    vis["/Cameras/default/rotated/<object>"].set_property("position", position)
 
 
 def build_scene(vis, results):
     """Draw every run and load one animation of all of them; return the duration (s)."""
+    import meshcat.geometry as g
+    import meshcat.transformations as tf
     from meshcat.animation import Animation
     planar = results[0].run.vehicle == "2d"
     vis.delete()
-    all_points = []
     for i, result in enumerate(results):
         log, color = result.log, COLORS[i % len(COLORS)]
         run_vis = vis["runs"][result.run.variant]
         add_vehicle(run_vis["quad"], color)
-        ref_log = type("Ref", (), {"p": log.ref.p})
-        add_line(run_vis["desired"], world_points(ref_log, planar), 0x888888, 1)
-        actual = world_points(log, planar)
-        add_line(run_vis["trail"], actual, color, 2)
-        all_points.append(actual)
-    pts = np.concatenate(all_points)
-    center = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
-    set_camera(vis, planar, center)
+        desired = world_points(log.ref.p, planar)
+        add_line(run_vis["desired"], desired, 0x888888, 1)
+        run_vis["goal"].set_object(g.Sphere(0.02), g.MeshLambertMaterial(color=0x888888))
+        run_vis["goal"].set_transform(tf.translation_matrix(desired[-1]))
+        add_line(run_vis["trail"], world_points(log.p, planar), color, 2)
+    set_camera(vis, planar)
 
     dt = results[0].log.t[1] - results[0].log.t[0] if len(results[0].log.t) > 1 else 0.01
     anim = Animation(default_framerate=1.0 / (dt * FRAME_STRIDE))
@@ -191,11 +191,22 @@ def find_chromium():
 
 SEEK_SCRIPT = """
 <script>
-  // aerial_mobility snapshot: stop the animation at one simulated time.
-  viewer.animator.pause();
-  viewer.animator.seek(%(time)r);
-  viewer.set_dirty();
-  document.querySelectorAll('.dg').forEach(function (e) { e.style.display = 'none'; });
+  // aerial_mobility snapshot: the scene's commands arrive asynchronously (fetch);
+  // once all %(commands)d have been handled, stop the animation at one simulated time.
+  (function () {
+    var handled = 0;
+    var handle = viewer.handle_command_bytearray.bind(viewer);
+    viewer.handle_command_bytearray = function (data) {
+      handle(data);
+      handled += 1;
+      if (handled === %(commands)d) {
+        viewer.animator.pause();
+        viewer.animator.seek(%(time)r);
+        viewer.set_dirty();
+      }
+    };
+    document.querySelectorAll('.dg').forEach(function (e) { e.style.display = 'none'; });
+  })();
 </script>
 </body>"""
 
@@ -206,8 +217,9 @@ def snapshot(html, time, path, chromium=None, size=(960, 720), timeout=90):
     if chromium is None:
         raise FileNotFoundError("no Chromium found: install the Debian package 'chromium' "
                                 "(apt-get install -y chromium)")
-    head, sep, tail = html.rpartition("</body>")
-    page = head + (SEEK_SCRIPT % {"time": float(time)}) + tail if sep else html
+    head, _, tail = html.rpartition("</body>")
+    commands = html.count('fetch("data:')
+    page = head + SEEK_SCRIPT % {"time": float(time), "commands": commands} + tail
     path = Path(path).resolve()
     with tempfile.TemporaryDirectory(prefix="am_snapshot_") as tmp:
         page_file = Path(tmp) / "scene.html"

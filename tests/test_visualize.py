@@ -1,0 +1,161 @@
+"""meshcat: offline HTML, snapshots, and no server left behind."""
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+import base64
+from pathlib import Path
+
+import umsgpack
+
+import numpy as np
+import pytest
+
+from aerial_mobility import cli
+from aerial_mobility import experiments as ex
+from aerial_mobility import visualize as vz
+
+from conftest import ROOT
+
+XML_NAMESPACE = "http://www.w3.org/1999/xhtml"
+
+
+def meshcat_servers():
+    """PIDs of running meshcat server processes (read from /proc)."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                cmd = (entry / "cmdline").read_bytes()
+            except OSError:
+                continue
+            if b"meshcat.servers.zmqserver" in cmd:
+                pids.append(int(entry.name))
+    return pids
+
+
+@pytest.fixture(scope="module")
+def html():
+    """The offline HTML of a short 3D setpoint run."""
+    result = ex.execute(ex.q2_3d("setpoint", total_time=3.0), noise=False)
+    with vz.session() as vis:
+        vz.build_scene(vis, [result])
+        return vz.offline_html(vis)
+
+
+def test_html_is_offline_and_holds_the_animation(html):
+    urls = set(re.findall(r"https?://[^\s\"'<>()]+", html))
+    assert urls <= {XML_NAMESPACE}, urls - {XML_NAMESPACE}
+    assert "new MeshCat.Viewer" in html
+    commands = [umsgpack.unpackb(base64.b64decode(b64))
+                for b64 in re.findall(r'data:application/octet-binary;base64,([A-Za-z0-9+/=]+)', html)]
+    [animation] = [c for c in commands if c["type"] == "set_animation"]
+    [track] = animation["animations"]
+    base = "/meshcat/runs/setpoint_yaw_zero_gains_6_4_150_25"
+    assert track["path"] == base + "/quad"
+    keys = track["clip"]["tracks"][0]["keys"]
+    assert len(keys) == 151 and track["clip"]["fps"] == pytest.approx(50.0)   # 3 s, real time
+    drawn = {c["path"] for c in commands if c["type"] == "set_object"}
+    assert {base + "/quad/body", base + "/quad/front", base + "/trail", base + "/desired"} <= drawn
+    assert sum(p.startswith(base + "/quad/rotor") for p in drawn) == 4
+    assert sum(p.startswith(base + "/quad/arm") for p in drawn) == 4
+
+
+def test_poses_put_the_planar_vehicle_in_the_xz_plane():
+    result = ex.execute(ex.q2_2d((1.0, 1.0), total_time=1.0), noise=False)
+    T = vz.poses(result.log, planar=True)
+    k = 40
+    np.testing.assert_allclose(T[k, :3, 3], [result.log.p[k, 0], 0.0, result.log.p[k, 1]])
+    body_x = T[k, :3, 0]          # ccw theta in (x, y) = tilt in world (x, z)
+    theta = result.log.attitude[k]
+    np.testing.assert_allclose(body_x, [np.cos(theta), 0.0, np.sin(theta)], atol=1e-12)
+    assert T.dtype == np.float64
+
+
+@pytest.mark.skipif(vz.find_chromium() is None,
+                    reason="Chromium is not installed (apt-get install -y chromium)")
+def test_three_snapshots_differ_and_show_the_vehicle(html, tmp_path):
+    import matplotlib.image
+    images = []
+    for t in (0.2, 1.0, 2.5):
+        path = vz.snapshot(html, t, tmp_path / f"snap_{t}.png")
+        img = matplotlib.image.imread(path)[..., :3]
+        images.append(img)
+        # the first run's body is orange (0xff6a00): it must be on screen
+        r, g, b = img[..., 0], img[..., 1], img[..., 2]
+        orange = (r > 0.6) & (g > 0.2) & (g < 0.55) & (b < 0.25)
+        assert orange.sum() > 30, f"vehicle not visible at t = {t}"
+        assert img.std() > 0.05                               # not a blank canvas
+    for i in range(3):
+        for j in range(i + 1, 3):
+            assert np.abs(images[i] - images[j]).mean() > 1e-4, (i, j)
+
+
+def test_cli_with_visualisation_and_no_wait_leaves_no_server(run, tmp_path):
+    before = set(meshcat_servers())
+    out = tmp_path / "q.html"
+    proc = run("quadrotor.py", "2", "--task", "setpoint", "--no-plot", "--no-wait",
+               "--total-time", "2", "--html", out)
+    assert proc.returncode == 0, proc.stderr
+    assert "meshcat: open http://127.0.0.1:" in proc.stdout
+    assert out.stat().st_size > 100_000
+    time.sleep(0.5)
+    assert set(meshcat_servers()) - before == set()
+
+
+def test_ctrl_c_while_waiting_stops_the_server(tmp_path):
+    """On a terminal the script waits for Enter; Ctrl-C ends it and the server with it."""
+    import pty
+    before = set(meshcat_servers())
+    master, slave = pty.openpty()
+    env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen([sys.executable, str(ROOT / "2d.py"), "2", "--no-plot",
+                             "--setpoint", "1", "1", "--total-time", "1"],
+                            cwd=tmp_path, env=env, stdin=slave, stdout=slave, stderr=slave,
+                            start_new_session=True)
+    os.close(slave)
+    output = b""
+    deadline = time.time() + 60
+    while b"Press Enter" not in output and time.time() < deadline:
+        try:
+            output += os.read(master, 4096)
+        except OSError:
+            break
+    assert b"Press Enter" in output, output.decode(errors="replace")
+    assert set(meshcat_servers()) - before, "the server should run while waiting"
+    os.killpg(proc.pid, signal.SIGINT)
+    proc.wait(timeout=30)
+    os.close(master)
+    time.sleep(0.5)
+    assert set(meshcat_servers()) - before == set()
+    assert b"Traceback" not in output
+
+
+def test_meshcat_failing_to_start_is_reported_once_and_the_run_completes(monkeypatch, capsys,
+                                                                         tmp_path):
+    import meshcat
+    monkeypatch.chdir(tmp_path)
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("Could not find an available port in the range: [7000, 8000)")
+
+    monkeypatch.setattr(meshcat, "Visualizer", broken)
+    status = cli.main("2d", ["2", "--no-plot", "--no-wait", "--setpoint", "1", "1",
+                             "--total-time", "1"])
+    captured = capsys.readouterr()
+    assert status == 0
+    assert captured.err.count("meshcat could not start") == 1
+    assert "available port" in captured.err
+    assert "setpoint_1_1" in captured.out                    # the table was printed
+
+
+def test_snapshots_without_chromium_fail_in_one_line(monkeypatch, capsys, tmp_path):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(vz, "find_chromium", lambda: None)
+    status = cli.main("2d", ["2", "--no-plot", "--no-wait", "--setpoint", "1", "1",
+                             "--total-time", "1", "--snapshots", "0.5"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert status == cli.EXIT_FAILED
+    assert len(err) == 1 and "apt-get install -y chromium" in err[0]
