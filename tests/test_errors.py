@@ -1,0 +1,167 @@
+"""Bad input and blow-ups: one clear line, exit status 2 (or 3 for a diverged run), no traceback."""
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from aerial_mobility import Quadrotor, Quadrotor_2D, cli
+
+# (script, arguments, text the one-line message must contain)
+BAD_INVOCATIONS = [
+    ("2d", ["7"], "question"),
+    ("2d", ["two"], "question"),
+    ("2d", [], "question"),
+    ("3d", ["4"], "question"),
+    ("3d", ["0"], "question"),
+    ("2d", ["2", "--gains", "1", "2"], "--gains"),
+    ("2d", ["2", "--gains", "1", "2", "3", "4", "5"], "--gains"),
+    ("2d", ["2", "--setpoint", "1"], "--setpoint"),
+    ("2d", ["3", "--Q", "1", "1", "1", "1", "1"], "--Q"),
+    ("2d", ["3", "--R", "1"], "--R"),
+    ("2d", ["2", "--gains", "1", "2", "x", "4"], "--gains"),
+    ("2d", ["2", "--gains", "1", "nan", "3", "4"], "--gains"),
+    ("2d", ["2", "--setpoint", "inf", "1"], "--setpoint"),
+    ("2d", ["2", "--gains", "-1", "2", "3", "4"], "K_P in --gains"),
+    ("3d", ["2", "--gains", "1", "2", "3", "-4"], "K_Dtau in --gains"),
+    ("2d", ["2", "--total-time", "0"], "--total-time"),
+    ("2d", ["2", "--total-time", "-3"], "--total-time"),
+    ("3d", ["2", "--total-time", "1e6"], "--total-time"),
+    ("2d", ["3", "--Q", "1", "1", "1", "1", "1", "-1"], "--Q"),
+    ("2d", ["3", "--R", "1", "0"], "--R"),
+    ("2d", ["3", "--Q", "0", "1", "1", "1", "1", "1"], "--Q/--R"),
+    ("3d", ["3", "--controller", "l1", "--As", "0.5"], "--As"),
+    ("3d", ["3", "--controller", "l1", "--lpf-alpha", "1"], "--lpf-alpha"),
+    ("3d", ["3", "--controller", "l1", "--lpf-alpha", "-0.1"], "--lpf-alpha"),
+    ("3d", ["3", "--ki", "-1"], "--ki"),
+    ("2d", ["2", "--Q", "1", "1", "1", "1", "1", "1"], "question 3"),
+    ("2d", ["4", "--reference", "poly"], "question 5"),
+    ("2d", ["1", "--gains", "1", "2", "3", "4"], "question 2"),
+    ("3d", ["2", "--ki", "2"], "question 3"),
+    ("3d", ["3", "--yaw", "ramp"], "question 2"),
+    ("2d", ["2", "--json", "/nonexistent-dir/out.json"], "--json"),
+    ("3d", ["2", "--html", "/nonexistent-dir/a.html"], "--html"),
+    ("2d", ["2", "--json", "/"], "--json"),
+    ("3d", ["3", "--controller", "pid"], "--controller"),
+    ("3d", ["3", "--disturbance", "wind"], "--disturbance"),
+    ("3d", ["3", "--controller", "integral", "--As", "-1"], "--As"),
+    ("3d", ["3", "--controller", "l1", "--ki", "2"], "--ki"),
+    ("2d", ["3", "--controller", "cascaded", "--Q", "1", "1", "1", "1", "1", "1"], "--Q"),
+    ("2d", ["3", "--theta0", "2"], "--theta0"),
+    ("2d", ["2", "--seed", "-1"], "--seed"),
+    ("2d", ["2", "--snapshots", "100"], "--snapshots"),
+    ("2d", ["2", "--no-vis", "--snapshots", "1"], "--snapshots"),
+    ("2d", ["2", "--unknown"], "--unknown"),
+]
+
+
+@pytest.mark.parametrize("vehicle, argv, named", BAD_INVOCATIONS,
+                         ids=[f"{v}:{' '.join(a)}" for v, a, _ in BAD_INVOCATIONS])
+def test_bad_invocation_exits_2_with_one_line(vehicle, argv, named, capsys, tmp_path,
+                                              monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(vehicle, argv)
+    assert exit_info.value.code == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1, captured.err
+    assert named in lines[0]
+    assert "Traceback" not in captured.err + captured.out
+    assert not list(tmp_path.iterdir())               # nothing was run or written
+
+
+@pytest.mark.parametrize("script, args", [
+    ("2d.py", ["2", "--gains", "1", "2"]),
+    ("quadrotor.py", ["3", "--lpf-alpha", "1.5", "--controller", "l1"]),
+    ("2d.py", ["9"]),
+])
+def test_bad_invocation_as_a_process(run, script, args):
+    proc = run(script, *args)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert proc.stdout == ""
+
+
+def test_diverging_run_is_reported_and_the_others_go_on(run, tmp_path):
+    """Attitude gains far too low: the planar vehicle flips; named step, time, quantity."""
+    out = tmp_path / "r.json"
+    proc = run("2d.py", "2", "--no-vis", "--no-plot", "--gains", "6", "4", "0.5", "0",
+               "--json", out)
+    assert proc.returncode == cli.EXIT_DIVERGED
+    assert "Traceback" not in proc.stderr
+    [message] = [line for line in proc.stderr.splitlines() if "diverged" in line]
+    assert "diverged at step" in message and "t = " in message and "theta" in message
+    assert "DIVERGED" in proc.stdout
+    [entry] = json.loads(out.read_text())
+    assert entry["diverged"].startswith("diverged at step")
+    assert entry["metrics"]["rmse"]["combined"] is None
+    assert entry["metrics"]["energy"] is None
+    assert all(v is None for v in entry["metrics"]["rise_time"].values())
+
+
+def test_runaway_attitude_gains_stop_the_run_cleanly(run):
+    proc = run("quadrotor.py", "2", "--no-vis", "--no-plot", "--task", "setpoint",
+               "--gains", "10", "10", "200000", "0")
+    assert proc.returncode == cli.EXIT_DIVERGED
+    assert "Traceback" not in proc.stderr
+    assert "diverged at step" in proc.stderr
+    assert "nan" not in proc.stdout.lower()
+
+
+def test_non_finite_state_names_step_time_and_quantity():
+    from aerial_mobility.simulation import simulate
+    from aerial_mobility.trajectories import Setpoint
+    robot = Quadrotor(seed=0)
+
+    def broken(robot, ref, k):                       # a controller that returns NaN at step 5
+        return robot.u * (np.nan if k == 5 else 1.0)
+
+    log = simulate(robot, broken, Setpoint([0.0, 0.0, 0.0]), 1.0)
+    assert log.diverged == "diverged at step 6 (t = 0.06 s): v is not finite"
+    assert len(log.t) == 6 and np.all(np.isfinite(log.p))
+
+
+def test_one_diverged_run_does_not_stop_the_question(monkeypatch, capsys, tmp_path):
+    from aerial_mobility import experiments as ex
+    monkeypatch.chdir(tmp_path)
+    original = ex.all_runs_2d
+
+    def with_a_bad_run(question):
+        runs = original(question)
+        runs[1].settings.update(K_Ptau=0.5, K_Dtau=0.0)
+        return runs
+
+    monkeypatch.setattr(ex, "all_runs_2d", with_a_bad_run)
+    status = cli.main("2d", ["2", "--no-vis", "--no-plot", "--json", "all.json"])
+    assert status == cli.EXIT_DIVERGED
+    data = json.loads((tmp_path / "all.json").read_text())
+    assert [e["diverged"] is not None for e in data] == [False, True, False, False]
+    assert all(e["metrics"]["rmse"]["combined"] > 0 for e in data if not e["diverged"])
+
+
+rotor_forces = st.lists(st.floats(-0.5, 0.5, allow_nan=False), min_size=4, max_size=4)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(rotor_forces, min_size=1, max_size=40), st.integers(0, 2**32 - 1))
+def test_random_rotor_inputs_keep_the_quaternion_unit_and_u_clipped(inputs, seed):
+    robot = Quadrotor(seed=seed)
+    for u in inputs:
+        robot.dynamics(np.array(u))
+        assert abs(np.linalg.norm(robot.q) - 1.0) < 1e-9
+        np.testing.assert_allclose(robot.R @ robot.R.T, np.eye(3), atol=1e-9)
+        assert np.linalg.det(robot.R) == pytest.approx(1.0, abs=1e-9)
+        assert np.all(robot.u >= robot.umin) and np.all(robot.u <= robot.umax)
+        np.testing.assert_array_equal(robot.u, np.clip(u, robot.umin, robot.umax))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-1.0, 1.0, allow_nan=False), min_size=2, max_size=2))
+def test_planar_dynamics_stores_the_clipped_u(u):
+    robot = Quadrotor_2D(seed=0)
+    robot.dynamics(np.array(u))
+    assert np.all(robot.u >= robot.umin) and np.all(robot.u <= robot.umax)
+    np.testing.assert_array_equal(robot.u, np.clip(u, robot.umin, robot.umax))
