@@ -58,14 +58,33 @@ def norm(a):
     return math.sqrt(a @ a) if a.ndim == 1 else np.sqrt(np.einsum('...i,...i->...', a, a))
 
 
+def _multiply_parts(a, b):
+    """Hamilton product on components ``[w, x, y, z]``."""
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return [w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2]
+
+
+def _exp_parts(x, y, z):
+    """``exp([0, v])`` on components: ``[cos|v|, sin|v| v/|v|]`` (``[1, 0, 0, 0]`` at 0)."""
+    m = _math(x)
+    angle = m.sqrt(x * x + y * y + z * z)
+    if m is math:
+        if math.isinf(angle):             # a diverged state: NaN, as numpy would give
+            return [math.nan] * 4
+        sinc = math.sin(angle) / angle if angle > 1e-8 else 1.0 - angle * angle / 6.0
+    else:
+        safe = np.where(angle > 1e-8, angle, 1.0)
+        sinc = np.where(angle > 1e-8, np.sin(angle) / safe, 1.0 - angle * angle / 6.0)
+    return [m.cos(angle), sinc * x, sinc * y, sinc * z]
+
+
 def quat_multiply(q1, q2):
     """Hamilton product ``q1 (x) q2``."""
-    w1, x1, y1, z1 = _parts(q1)
-    w2, x2, y2, z2 = _parts(q2)
-    return _join([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-                  w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                  w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-                  w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+    return _join(_multiply_parts(_parts(q1), _parts(q2)))
 
 
 def quat_conjugate(q):
@@ -79,17 +98,7 @@ def quat_exp(v):
     For ``v = 0`` this is ``[1, 0, 0, 0]``; ``sin|v|/|v|`` is replaced by its
     Taylor series near zero, so nothing is divided by zero.
     """
-    x, y, z = _parts(v)
-    m = _math(x)
-    angle = m.sqrt(x * x + y * y + z * z)
-    if m is math:
-        if math.isinf(angle):             # a diverged state: NaN, as numpy would give
-            return np.full(4, np.nan)
-        sinc = math.sin(angle) / angle if angle > 1e-8 else 1.0 - angle * angle / 6.0
-    else:
-        safe = np.where(angle > 1e-8, angle, 1.0)
-        sinc = np.where(angle > 1e-8, np.sin(angle) / safe, 1.0 - angle * angle / 6.0)
-    return _join([m.cos(angle), sinc * x, sinc * y, sinc * z])
+    return _join(_exp_parts(*_parts(v)))
 
 
 def quat_integrate(q, omega, dt):
@@ -99,17 +108,21 @@ def quat_integrate(q, omega, dt):
     of unit quaternions is a unit quaternion; the result is re-normalised only
     to remove round-off drift.
     """
-    q_next = quat_multiply(q, quat_exp(np.asarray(omega, dtype=float) * (0.5 * dt)))
-    n = norm(q_next)
-    return q_next / (n if isinstance(n, float) else n[..., None])
+    half = 0.5 * dt
+    wx, wy, wz = _parts(omega)
+    w, x, y, z = _multiply_parts(_parts(q), _exp_parts(wx * half, wy * half, wz * half))
+    n = _math(w).sqrt(w * w + x * x + y * y + z * z)
+    return _join([w / n, x / n, y / n, z / n])
 
 
 def quat_to_R(q):
     """Rotation matrix ``(3, 3)`` (or ``(N, 3, 3)``) of a unit quaternion."""
     w, x, y, z = _parts(q)
-    return _join([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-                  2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-                  2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    xx, yy, zz, xy, xz, yz, wx, wy, wz = (x * x, y * y, z * z, x * y, x * z, y * z,
+                                          w * x, w * y, w * z)
+    return _join([1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy),
+                  2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx),
+                  2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)],
                  (3, 3))
 
 
@@ -139,15 +152,16 @@ def axis_angle_to_R(axis, angle):
     x, y, z = _parts(axis)
     m = _math(x)
     s, c1 = m.sin(angle), 1.0 - m.cos(angle)
-    return _join([1 - c1 * (y * y + z * z), c1 * x * y - s * z, c1 * x * z + s * y,
-                  c1 * x * y + s * z, 1 - c1 * (x * x + z * z), c1 * y * z - s * x,
-                  c1 * x * z - s * y, c1 * y * z + s * x, 1 - c1 * (x * x + y * y)],
+    xy, xz, yz, sx, sy, sz = c1 * x * y, c1 * x * z, c1 * y * z, s * x, s * y, s * z
+    return _join([1 - c1 * (y * y + z * z), xy - sz, xz + sy,
+                  xy + sz, 1 - c1 * (x * x + z * z), yz - sx,
+                  xz - sy, yz + sx, 1 - c1 * (x * x + y * y)],
                  (3, 3))
 
 
 def rot_z(yaw):
     """Rotation about the world z axis by ``yaw`` (rad); ``yaw`` scalar or ``(N,)``."""
-    if np.ndim(yaw) == 0:
+    if isinstance(yaw, (float, int)) or np.ndim(yaw) == 0:
         c, s = math.cos(yaw), math.sin(yaw)
         zero, one = 0.0, 1.0
     else:
