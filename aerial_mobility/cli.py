@@ -61,6 +61,16 @@ def _seed(text):
     return s
 
 
+def _seed_count(text):
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if not 1 <= n <= 10000:
+        raise argparse.ArgumentTypeError(f"expected an integer in [1, 10000], got {text!r}")
+    return n
+
+
 @dataclass
 class Option:
     """A command-line option: flags, argparse keywords, and the builder keyword it feeds."""
@@ -191,6 +201,17 @@ def build_parser(vehicle):
                         help="send the animation and return at once (do not wait for Enter)")
     shared.add_argument("--html", metavar="PATH",
                         help="write the animation as one standalone, offline HTML file")
+    shared.add_argument("--seeds", type=_seed_count, metavar="N",
+                        help="run N seeds of every run as one batch and show each metric as "
+                             "mean ± std (seeds --seed, ... drawn by the batch simulator)")
+    gain_names = ", ".join(ex.GAIN_NAMES + (("K_I",) if vehicle == "3d" else ()))
+    shared.add_argument("--sweep", nargs="+", metavar="NAME=START:STOP:COUNT",
+                        help=f"sweep one or two gains ({gain_names}) over a grid, as one "
+                             "batch with --seeds seeds per cell; saves a heat map under "
+                             "figures/ and prints the best cell")
+    shared.add_argument("--sweep-metric", choices=("rmse", "rise_time", "overshoot"),
+                        help="what the sweep compares (default: rise_time for setpoints, "
+                             "rmse for trajectories)")
     shared.add_argument("--snapshots", nargs="+", type=_number, metavar="T",
                         help="PNG screenshots of the animation at these simulated times (s), "
                              "saved under figures/ (needs Chromium)")
@@ -260,6 +281,8 @@ def validate(parser, vehicle, args):
             if not 0 <= t <= horizon:
                 parser.error(f"argument --snapshots: times must be in [0, {horizon:.4g}] s "
                              f"(the horizon), got {t:g}")
+    if args.sweep:
+        _check_sweep(parser, vehicle, args)
     if args.html and args.no_vis:
         parser.error("argument --html: needs the animation, drop --no-vis")
     for option, path in (("--json", args.json), ("--html", args.html)):
@@ -272,6 +295,31 @@ def validate(parser, vehicle, args):
             if getattr(args, name):
                 parser.error(f"argument --{name}: question 1 prints the model only "
                              "(no runs to save)")
+
+
+def _check_sweep(parser, vehicle, args):
+    from . import sweep
+    if args.question == 1:
+        parser.error("argument --sweep: question 1 prints the model only")
+    if len(args.sweep) > 2:
+        parser.error(f"argument --sweep: one or two gains, got {len(args.sweep)}")
+    allowed = ex.GAIN_NAMES + (("K_I",) if vehicle == "3d" else ())
+    try:
+        args.sweep_axes = [sweep.parse_axis(text, allowed) for text in args.sweep]
+    except ValueError as exc:
+        parser.error(f"argument --sweep: {exc}")
+    names = [a.name for a in args.sweep_axes]
+    if len(set(names)) != len(names):
+        parser.error("argument --sweep: the two gains must differ")
+    if vehicle == "2d" and args.question == 3 and (args_get(args, "controller") or "lqr") == "lqr":
+        parser.error("argument --sweep: gains apply to --controller cascaded, not lqr")
+    if "K_I" in names and (args.question != 3 or (args_get(args, "controller") or "integral")
+                           != "integral"):
+        parser.error("argument --sweep: K_I applies to question 3 with --controller integral")
+    cells = int(np.prod([len(a.values) for a in args.sweep_axes])) * (args.seeds or 1)
+    if cells > sweep.MAX_COPIES:
+        parser.error(f"argument --sweep: {cells} copies (cells x seeds) is more than "
+                     f"{sweep.MAX_COPIES}")
 
 
 def args_get(args, name):
@@ -323,7 +371,7 @@ def build_runs(vehicle, args):
     q = args.question
     allowed = QUESTIONS[vehicle][q][1]
     chosen = {dest: getattr(args, dest) for dest in allowed if getattr(args, dest) is not None}
-    if not chosen:
+    if not chosen and not args.sweep:
         return ex.all_runs_2d(q) if vehicle == "2d" else ex.all_runs_3d(q)
     for dest in ("setpoint", "gains", "Q", "R"):
         if dest in chosen:
@@ -354,39 +402,6 @@ def model_printout(vehicle, out=sys.stdout):
     print(("\n" + "*" * 40 + "\n").join(blocks), file=out)
 
 
-def _cell(value, fmt="{:.3g}"):
-    return "—" if value is None else fmt.format(value)
-
-
-def format_table(results, vehicle):
-    """One aligned row per run: variant, the parameters that differ, metrics."""
-    axes = ex.AXES[vehicle]
-    keys = []
-    for r in results:
-        keys += [k for k in r.run.params if k not in keys]
-    differing = [k for k in keys
-                 if len({str(r.run.params.get(k, "")) for r in results}) > 1 or len(results) == 1]
-    header = (["variant"] + differing + [f"rise {a} (s)" for a in axes]
-              + [f"overshoot {a} (%)" for a in axes] + [f"RMSE {a} (m)" for a in axes]
-              + ["RMSE (m)", "energy (N^2)", "saturated (%)"])
-    rows = []
-    for r in results:
-        m = r.metrics
-        row = [r.run.variant] + [str(r.run.params.get(k, "")) for k in differing]
-        row += [_cell(m["rise_time"][a]) for a in axes]
-        row += [_cell(m["overshoot_pct"][a], "{:.1f}") for a in axes]
-        row += [_cell(m["rmse"][a], "{:.4f}") for a in axes]
-        row += [_cell(m["rmse"]["combined"], "{:.4f}"), _cell(m["energy"], "{:.4g}"),
-                _cell(None if m["saturation"] is None else 100 * m["saturation"], "{:.1f}")]
-        if r.diverged:
-            row[0] += " (DIVERGED)"
-        rows.append(row)
-    widths = [max(len(str(x)) for x in col) for col in zip(header, *rows)]
-    line = lambda cells: "  ".join(str(c).ljust(w) for c, w in zip(cells, widths)).rstrip()
-    out = [line(header), line(["-" * w for w in widths])] + [line(row) for row in rows]
-    return "\n".join(out)
-
-
 def main(vehicle, argv=None):
     """Entry point of both scripts; returns the exit status."""
     parser = build_parser(vehicle)
@@ -396,26 +411,33 @@ def main(vehicle, argv=None):
         model_printout(vehicle)
         return EXIT_OK
     from . import plotting
+    from .tables import table, text_table
     if not args.no_plot:
         plotting.use_backend(args.show)
+    noise = not args.no_noise
     try:
         runs = build_runs(vehicle, args)
-        results = []
-        for run in runs:
-            result = ex.execute(run, seed=args.seed, noise=not args.no_noise)
-            if result.diverged:
-                print(f"{SCRIPT[vehicle]}: run {run.variant}: {result.diverged}", file=sys.stderr)
-            results.append(result)
+        if args.sweep:
+            return _sweep(vehicle, args, runs[0], noise)
+        results = [ex.execute(run, seed=args.seed, noise=noise) for run in runs]
+        summaries = ([ex.execute_seeds(run, args.seeds, args.seed, noise) for run in runs]
+                     if args.seeds else [ex.summarize(r) for r in results])
     except NotImplementedError as exc:
         print(f"{SCRIPT[vehicle]}: {exc}", file=sys.stderr)
         return EXIT_FAILED
+    for s in summaries:
+        if s.diverged or s.n_diverged:
+            detail = s.diverged if s.n_seeds == 1 else f"{s.n_diverged} of {s.n_seeds} seeds diverged"
+            print(f"{SCRIPT[vehicle]}: run {s.run.variant}: {detail}", file=sys.stderr)
     title = QUESTIONS[vehicle][args.question][0]
-    noise = "noise off" if args.no_noise else f"noise on, seed {args.seed}"
-    print(f"{SCRIPT[vehicle]} question {args.question}: {title} ({noise})\n")
-    print(format_table(results, vehicle))
+    how = ("noise off" if not noise else
+           f"noise on, {args.seeds} seeds from {args.seed}, mean ± std" if args.seeds else
+           f"noise on, seed {args.seed}")
+    print(f"{SCRIPT[vehicle]} question {args.question}: {title} ({how})\n")
+    print(text_table(*table(summaries, vehicle)))
     if args.json:
         with open(args.json, "w") as f:
-            json.dump([r.as_json() for r in results], f, indent=2)
+            json.dump([s.as_json() for s in summaries], f, indent=2)
         print(f"\nJSON written to {args.json}")
     if not args.no_plot:
         paths = [plotting.plot_run(r) for r in results]
@@ -426,6 +448,36 @@ def main(vehicle, argv=None):
     if not args.no_vis:
         from . import visualize
         vis_ok = visualize.present(results, args, out=sys.stdout, err=sys.stderr)
-    if any(r.diverged for r in results):
+    if any(s.diverged or s.n_diverged for s in summaries):
         return EXIT_DIVERGED
     return EXIT_OK if vis_ok else EXIT_FAILED
+
+
+def _sweep(vehicle, args, run, noise):
+    """--sweep: the grid as one batch, a heat map, the best cell."""
+    from . import plotting, sweep
+    metric = args.sweep_metric or ("rmse" if run.trajectory.step_target is None
+                                   or run.question == 5 else "rise_time")
+    n_seeds = args.seeds or 1
+    if not noise:
+        print("note: --no-noise with a sweep: every seed gives the same numbers", file=sys.stderr)
+    result = sweep.run_sweep(run, args.sweep_axes, n_seeds, args.seed, metric)
+    print(f"{SCRIPT[vehicle]} question {args.question}, {run.variant}: sweep of "
+          + " x ".join(f"{a.name} ({len(a.values)} values)" for a in result.axes)
+          + f", {n_seeds} seeds per cell, {metric}")
+    unit = {"rmse": "m", "rise_time": "s", "overshoot": "%"}[metric]
+    print(sweep.describe_best(result, unit))
+    if result.diverged.any():
+        print(f"{SCRIPT[vehicle]}: {int(result.diverged.sum())} of {result.diverged.size * n_seeds} "
+              f"copies diverged ({int((result.diverged == n_seeds).sum())} cells entirely)",
+              file=sys.stderr)
+    if not args.no_plot:
+        print(f"heat map: {plotting.plot_sweep(result, run)}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"question": args.question, "variant": run.variant, "metric": metric,
+                       "axes": {a.name: a.values.tolist() for a in result.axes},
+                       "mean": np.where(np.isnan(result.mean), None, result.mean).tolist(),
+                       "std": np.where(np.isnan(result.std), None, result.std).tolist(),
+                       "diverged": result.diverged.tolist(), "seeds": n_seeds}, f, indent=2)
+    return EXIT_DIVERGED if result.diverged.any() else EXIT_OK

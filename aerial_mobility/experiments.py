@@ -75,10 +75,46 @@ class Result:
     def diverged(self):
         return self.log.diverged
 
+
+@dataclass
+class Summary:
+    """What a table row and a JSON entry show: one run, or several seeds of it."""
+    run: Run
+    metrics: dict                     # one run's metrics, or their means over seeds
+    std: dict = None                  # standard deviations over seeds (None for one run)
+    n_seeds: int = 1
+    n_diverged: int = 0
+    diverged: str = None              # the message, when every run diverged
+
     def as_json(self):
-        return {"question": self.run.question, "variant": self.run.variant,
-                "params": self.run.params, "metrics": self.metrics,
-                "diverged": self.log.diverged}
+        entry = {"question": self.run.question, "variant": self.run.variant,
+                 "params": self.run.params, "metrics": self.metrics,
+                 "diverged": self.diverged}
+        if self.n_seeds > 1:
+            entry.update(metrics_std=self.std, seeds=self.n_seeds, seeds_diverged=self.n_diverged)
+        return entry
+
+
+def summarize(result):
+    """The :class:`Summary` of one scalar :class:`Result`."""
+    return Summary(result.run, result.metrics, diverged=result.diverged,
+                   n_diverged=int(result.diverged is not None))
+
+
+def execute_seeds(run, n_seeds, seed=DEFAULT_SEED, noise=True):
+    """``n_seeds`` noisy copies of ``run`` as one batch; metrics as mean and std."""
+    from .batch import batch_metrics, make_batch, simulate_batch
+    batch = make_batch(run, n_seeds, seed)
+    if not noise:
+        batch.sigma_t = batch.sigma_r = 0.0
+    blog = simulate_batch(run, n_seeds, batch=batch)
+    per_copy = batch_metrics(run, blog)
+    mean, std, n_ok = metrics.aggregate(per_copy)
+    n_div = n_seeds - n_ok
+    diverged = None
+    if n_ok == 0:
+        mean, diverged = null_metrics(AXES[run.vehicle]), f"all {n_seeds} seeds diverged"
+    return Summary(run, mean, std, n_seeds, n_div, diverged)
 
 
 def make_robot(run, seed, noise=True):

@@ -100,3 +100,40 @@ def run_metrics(t, p, p_d, u, axes, step_target=None, u_command=None):
         "energy": control_energy(u),
         "saturation": None if u_command is None else saturation_fraction(u_command, u),
     }
+
+
+def aggregate(runs):
+    """Mean and standard deviation, over runs, of every metric.
+
+    Parameters
+    ----------
+    runs : list of metric dictionaries (as :func:`run_metrics` returns), ``None``
+        for a run that diverged.
+
+    Returns
+    -------
+    mean, std : dict
+        Shaped like one run's metrics; an entry is ``None`` where no finished
+        run has a value (a zero-step axis, or every run diverged).
+    n_finished : int
+    """
+    finished = [m for m in runs if m is not None]
+
+    def reduce(values, fn):
+        values = [v for v in values if v is not None]
+        return float(fn(values)) if values else None
+
+    def walk(fn, getter):
+        template = finished[0] if finished else None
+        if template is None:
+            return None
+        out = {}
+        for key, value in template.items():
+            if isinstance(value, dict):
+                out[key] = {k: reduce([getter(m)[key][k] for m in finished], fn) for k in value}
+            else:
+                out[key] = reduce([getter(m)[key] for m in finished], fn)
+        return out
+
+    identity = lambda m: m
+    return walk(np.mean, identity), walk(np.std, identity), len(finished)

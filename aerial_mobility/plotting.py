@@ -9,6 +9,7 @@ import os
 from pathlib import Path
 
 import matplotlib
+import matplotlib.colors
 
 FIGURE_DIR = Path("figures")
 
@@ -79,3 +80,45 @@ def plot_run(result, directory=FIGURE_DIR):
 def show():
     """Open the windows of all figures (only called with ``--show`` and a display)."""
     _pyplot().show()
+
+
+def plot_sweep(result, run, directory=FIGURE_DIR):
+    """Heat map (two gains) or curve (one gain) of a sweep's mean metric; return the path."""
+    import numpy as np
+    plt = _pyplot()
+    label = {"rmse": "mean RMSE (m)", "rise_time": "mean rise time (s)",
+             "overshoot": "mean max overshoot (%)"}[result.metric]
+    fig, ax = plt.subplots(figsize=(7, 5.5))
+    best = result.best()
+    if len(result.axes) == 2:
+        a, b = result.axes
+        data = np.ma.masked_invalid(result.mean)
+        positive = data.count() and data.min() > 0
+        norm = matplotlib.colors.LogNorm() if positive and data.max() > 10 * data.min() else None
+        image = ax.pcolormesh(b.values, a.values, data, shading="nearest", cmap="viridis",
+                              norm=norm)
+        fig.colorbar(image, ax=ax, label=label)
+        ax.set_xlabel(b.name)
+        ax.set_ylabel(a.name)
+        if best is not None:
+            ax.plot(b.values[best[1]], a.values[best[0]], "r*", markersize=14, label="best")
+            ax.legend(loc="upper right")
+        if np.isnan(result.mean).any():
+            ax.text(0.01, 0.01, "blank: every seed diverged", transform=ax.transAxes,
+                    fontsize="small")
+    else:
+        (a,) = result.axes
+        ax.errorbar(a.values, result.mean, yerr=result.std, marker="o", capsize=3)
+        ax.set_xlabel(a.name)
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+    ax.set_title(f"question {run.question}, {run.variant}: sweep over {result.n_seeds} seeds",
+                 fontsize="medium")
+    fig.tight_layout()
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    names = "_".join(a.name for a in result.axes)
+    path = directory / f"{run.vehicle}_q{run.question}_{run.variant}_sweep_{names}_{result.metric}.png"
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path

@@ -53,6 +53,14 @@ BAD_INVOCATIONS = [
     ("2d", ["2", "--snapshots", "100"], "--snapshots"),
     ("2d", ["2", "--no-vis", "--snapshots", "1"], "--snapshots"),
     ("2d", ["2", "--unknown"], "--unknown"),
+    ("2d", ["2", "--sweep", "K_X=1:2:3"], "--sweep"),
+    ("2d", ["2", "--sweep", "K_P=1:2"], "--sweep"),
+    ("2d", ["2", "--sweep", "K_P=1:2:0"], "--sweep"),
+    ("2d", ["2", "--sweep", "K_P=1:2:3", "K_P=1:2:3"], "--sweep"),
+    ("2d", ["3", "--sweep", "K_P=1:2:3"], "--sweep"),
+    ("3d", ["2", "--sweep", "K_I=1:2:3"], "--sweep"),
+    ("3d", ["2", "--sweep", "K_P=1:10:200", "K_D=1:10:200"], "--sweep"),
+    ("2d", ["2", "--seeds", "0"], "--seeds"),
 ]
 
 

@@ -1,0 +1,100 @@
+"""Gain sweeps: a grid of one or two gains, each cell over several seeds, as one batch.
+
+``python quadrotor.py 2 --task spiral --sweep K_P=1:10:10 K_D=1:10:10 --seeds 10``
+simulates 10 x 10 x 10 copies together, draws a heat map of the mean metric and
+prints the best cell with mean ± std.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+
+from .batch import batch_metrics, make_batch, simulate_batch
+
+MAX_COPIES = 20000
+METRICS = ("rmse", "rise_time", "overshoot")
+
+
+@dataclass
+class Axis:
+    name: str
+    values: np.ndarray
+
+
+def parse_axis(text, allowed):
+    """``"K_P=1:10:10"`` -> Axis('K_P', linspace(1, 10, 10)); ``ValueError`` naming the fault."""
+    form = "NAME=START:STOP:COUNT"
+    name, sep, spec = text.partition("=")
+    if not sep or name not in allowed:
+        raise ValueError(f"expected {form} with NAME one of {', '.join(allowed)}, got {text!r}")
+    parts = spec.split(":")
+    if len(parts) != 3:
+        raise ValueError(f"expected {form}, got {text!r}")
+    try:
+        start, stop, count = float(parts[0]), float(parts[1]), int(parts[2])
+    except ValueError:
+        raise ValueError(f"expected numbers in {form}, got {text!r}") from None
+    if not (np.isfinite(start) and np.isfinite(stop)) or min(start, stop) < 0:
+        raise ValueError(f"{name} values must be finite and non-negative, got {text!r}")
+    if count < 1:
+        raise ValueError(f"COUNT must be at least 1, got {text!r}")
+    return Axis(name, np.linspace(start, stop, count))
+
+
+def cell_value(m, metric):
+    """The scalar a heat-map cell shows for one copy's metrics (None if undefined)."""
+    if m is None:
+        return None
+    if metric == "rmse":
+        return m["rmse"]["combined"]
+    values = [v for v in m["rise_time" if metric == "rise_time" else "overshoot_pct"].values()
+              if v is not None]
+    if not values:
+        return None
+    return float(np.mean(values)) if metric == "rise_time" else float(max(values))
+
+
+@dataclass
+class SweepResult:
+    axes: list
+    metric: str
+    mean: np.ndarray          # grid shape; NaN where every seed diverged
+    std: np.ndarray
+    diverged: np.ndarray      # seeds diverged per cell
+    n_seeds: int
+
+    def best(self):
+        """Grid index of the best cell: lowest RMSE / rise time, overshoot closest to 0."""
+        score = np.abs(self.mean) if self.metric == "overshoot" else self.mean
+        if np.all(np.isnan(score)):
+            return None
+        return np.unravel_index(np.nanargmin(score), score.shape)
+
+
+def run_sweep(run, axes, n_seeds, seed, metric):
+    """Simulate the grid of ``axes`` x ``n_seeds`` copies of ``run`` as one batch."""
+    shape = tuple(len(a.values) for a in axes)
+    grids = np.meshgrid(*[a.values for a in axes], indexing="ij")
+    gains = {a.name: np.repeat(g.ravel(), n_seeds) for a, g in zip(axes, grids)}
+    n = int(np.prod(shape)) * n_seeds
+    batch = make_batch(run, n, seed, gains=gains)
+    blog = simulate_batch(run, n, batch=batch)
+    values = np.array([np.nan if v is None else v
+                       for v in (cell_value(m, metric) for m in batch_metrics(run, blog))])
+    values = values.reshape(shape + (n_seeds,))
+    diverged = (blog.diverged_step >= 0).reshape(shape + (n_seeds,)).sum(-1)
+    with np.errstate(all="ignore"):
+        import warnings
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)      # all-NaN cells
+            mean, std = np.nanmean(values, -1), np.nanstd(values, -1)
+    return SweepResult(axes, metric, mean, std, diverged, n_seeds)
+
+
+def describe_best(result, unit):
+    index = result.best()
+    if index is None:
+        return "sweep: every cell diverged"
+    where = ", ".join(f"{a.name} = {a.values[i]:.4g}" for a, i in zip(result.axes, index))
+    label = {"rmse": "RMSE", "rise_time": "rise time", "overshoot": "overshoot"}[result.metric]
+    return (f"best cell: {where}: {label} {result.mean[index]:.4g} ± {result.std[index]:.2g} "
+            f"{unit} over {result.n_seeds} seeds ({result.diverged[index]} diverged)")
