@@ -13,7 +13,9 @@ import json
 import math
 import os
 import sys
+import traceback
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -340,6 +342,8 @@ def _check_lqr(args):
         setattr(robot, f"{name}_lqr", value)
     try:
         robot.K_lqr
+    except NotImplementedError:       # a student release before A-3: the run will say so
+        return
     except ValueError:
         raise ValueError("--Q/--R: no stabilising LQR gain for these weights (every "
                          "state needs a weight the controller can see, e.g. Q > 0)") from None
@@ -407,6 +411,23 @@ def main(vehicle, argv=None):
     parser = build_parser(vehicle)
     args = parser.parse_args(argv)
     validate(parser, vehicle, args)
+    try:
+        return _run(vehicle, args)
+    except NotImplementedError as exc:     # a stub of the student release
+        print(f"{SCRIPT[vehicle]}: {stub_message(exc)}", file=sys.stderr)
+        return EXIT_FAILED
+
+
+def stub_message(exc):
+    """'Problem A-2: complete Quadrotor_2D.cascaded_control (aerial_mobility/...py:153)'."""
+    frame = traceback.extract_tb(exc.__traceback__)[-1]
+    path = Path(frame.filename).resolve()
+    root = Path(__file__).resolve().parents[1]
+    where = path.relative_to(root) if path.is_relative_to(root) else path
+    return f"{exc} ({where}:{frame.lineno})"
+
+
+def _run(vehicle, args):
     if args.question == 1:
         model_printout(vehicle)
         return EXIT_OK
@@ -415,16 +436,12 @@ def main(vehicle, argv=None):
     if not args.no_plot:
         plotting.use_backend(args.show)
     noise = not args.no_noise
-    try:
-        runs = build_runs(vehicle, args)
-        if args.sweep:
-            return _sweep(vehicle, args, runs[0], noise)
-        results = [ex.execute(run, seed=args.seed, noise=noise) for run in runs]
-        summaries = ([ex.execute_seeds(run, args.seeds, args.seed, noise) for run in runs]
-                     if args.seeds else [ex.summarize(r) for r in results])
-    except NotImplementedError as exc:
-        print(f"{SCRIPT[vehicle]}: {exc}", file=sys.stderr)
-        return EXIT_FAILED
+    runs = build_runs(vehicle, args)
+    if args.sweep:
+        return _sweep(vehicle, args, runs[0], noise)
+    results = [ex.execute(run, seed=args.seed, noise=noise) for run in runs]
+    summaries = ([ex.execute_seeds(run, args.seeds, args.seed, noise) for run in runs]
+                 if args.seeds else [ex.summarize(r) for r in results])
     for s in summaries:
         if s.diverged or s.n_diverged:
             detail = s.diverged if s.n_seeds == 1 else f"{s.n_diverged} of {s.n_seeds} seeds diverged"

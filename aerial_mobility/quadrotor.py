@@ -128,9 +128,7 @@ class Quadrotor:
         if a_s >= 0:
             raise ValueError(f"A_s must be negative (a stable predictor), got {a_s:g}")
         self._A_s = a_s
-        # Piecewise-constant adaptation gain, computed once: -(e^{a dt} - 1)^-1 a e^{a dt}
-        e = math.exp(a_s * self.dt)
-        self._l1_gain = -a_s * e / (e - 1.0)
+        self._l1_gain = None          # recomputed once by _l1_update for the new A_s
 
     @property
     def lpf_alpha(self):
@@ -239,10 +237,14 @@ class Quadrotor:
         """Problem B-3 (L1): piecewise-constant adaptation law and low-pass filter.
 
         ``d_new = -(e^{A_s dt} - I)^-1 A_s e^{A_s dt} (v_hat - v)``, then
-        ``d_hat = alpha d_hat + (1 - alpha) d_new``. The gain is a constant
-        computed once when ``A_s`` is set (``self._l1_gain``).
+        ``d_hat = alpha d_hat + (1 - alpha) d_new``. With ``A_s = a_s I`` the
+        matrix gain is the scalar ``-a_s e^{a_s dt} / (e^{a_s dt} - 1)``: compute it
+        once (cache it in ``self._l1_gain``), not every step.
         """
         # BEGIN SOLUTION
+        if self._l1_gain is None:
+            e = math.exp(self.A_s * self.dt)
+            self._l1_gain = -self.A_s * e / (e - 1.0)     # -(e^{A_s dt} - I)^-1 A_s e^{A_s dt}
         d_new = self._l1_gain * (self.v_hat - self.v)
         self.d_hat = self.lpf_alpha * self.d_hat + (1.0 - self.lpf_alpha) * d_new
         # END SOLUTION

@@ -10,16 +10,19 @@ from .validation import Gain
 
 
 def lqr_hover_model(g):
-    """Hover linearisation of Part A-3, state [x, y, vx, vy, theta, omega].
+    """Problem A-3: the hover linearisation, state [x, y, vx, vy, theta, omega].
 
-    Inputs are ``[T/m - g, tau/J]`` (m/s^2, rad/s^2). Returns ``(A, B)``.
+    Hint: linearise the planar model around hover (theta small, T = m g); the
+    inputs are ``[T/m - g, tau/J]`` (m/s^2, rad/s^2). Returns ``(A, B)``.
     """
+    # BEGIN SOLUTION
     A = np.zeros((6, 6))
     A[0, 2] = A[1, 3] = A[4, 5] = 1.0   # p' = v, theta' = omega
     A[2, 4] = -g                        # vx' = -g theta (small angle)
     B = np.zeros((6, 2))
     B[3, 0] = B[5, 1] = 1.0             # vy' = T/m - g, omega' = tau/J
     return A, B
+    # END SOLUTION
 
 
 class Quadrotor_2D:
@@ -73,7 +76,6 @@ class Quadrotor_2D:
 
         for name, value in self.DEFAULT_GAINS.items():
             setattr(self, name, value)
-        self._A_lqr, self._B_lqr = lqr_hover_model(self.g)
         self._Q_lqr = validation.weight_matrix("Q_lqr", self.DEFAULT_Q, 6, definite=False)
         self._R_lqr = validation.weight_matrix("R_lqr", self.DEFAULT_R, 2, definite=True)
         self._K_lqr = None
@@ -122,12 +124,13 @@ class Quadrotor_2D:
         """LQR gain (2x6) for the current weights, from ``control.lqr``."""
         if self._K_lqr is None:
             import control   # imported on first use: python-control takes ~1 s to import
+            A, B = lqr_hover_model(self.g)
             try:
-                K, _, _ = control.lqr(self._A_lqr, self._B_lqr, self._Q_lqr, self._R_lqr)
+                K, _, _ = control.lqr(A, B, self._Q_lqr, self._R_lqr)
             except Exception as exc:  # python-control raises several types here
                 raise ValueError(f"Q_lqr/R_lqr give no stabilising LQR gain: {exc}") from None
             K = np.asarray(K)
-            slowest = np.linalg.eigvals(self._A_lqr - self._B_lqr @ K).real.max()
+            slowest = np.linalg.eigvals(A - B @ K).real.max()
             if slowest > -1e-9:   # a state Q does not weigh is left unstabilised
                 raise ValueError("Q_lqr/R_lqr give no stabilising LQR gain: closed-loop "
                                  f"eigenvalue with real part {slowest:.3g} >= 0 (weigh every "

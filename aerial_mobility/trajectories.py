@@ -6,6 +6,7 @@ snap ``s`` (all world frame, SI units), plus the desired yaw for 3D.
 Each works for a scalar time or an array of times (then every field gets a
 leading time axis), so the plots and metrics can sample a whole run at once.
 """
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,6 +59,11 @@ class Figure8:
     step_target = None
 
     def update(self, t):
+        """Problem A-4: complete p_d, v_d, a_d (and jerk, snap) of the figure-8 at ``t``.
+
+        Hint: differentiate ``p_d = [sin t, 0.5 cos(2t + pi/2)]`` with respect to
+        time; every field is an array with the axes last.
+        """
         t = np.asarray(t, dtype=float)
         # BEGIN SOLUTION
         phase = 2 * t + np.pi / 2
@@ -79,6 +85,10 @@ class Spiral:
         self.yaw = yaw
 
     def update(self, t):
+        """Problem B-2: complete p_d, v_d, a_d of the spiral at ``t``.
+
+        Hint: differentiate ``p_d = [sin 2t, cos 2t - 1, 0.5 t]`` with respect to time.
+        """
         t = np.asarray(t, dtype=float)
         # BEGIN SOLUTION
         p = _stack(np.sin(2 * t), np.cos(2 * t) - 1, 0.5 * t)
@@ -90,24 +100,20 @@ class Spiral:
 
 
 def rest_to_rest_coefficients():
-    """Coefficients ``c_0..c_8`` of the degree-8 polynomial ``s(tau)`` on [0, 1].
+    """Problem A-5: coefficients ``c_0..c_8`` of the degree-8 polynomial ``s(tau)`` on [0, 1].
 
-    Boundary conditions (A-5): ``s(0) = s'(0) = s''(0) = s'''(0) = 0`` and
+    Hint: write each boundary condition as one linear equation in the nine
+    coefficients and solve the 9x9 system. Boundary conditions: ``s(0) = s'(0) = s''(0) = s'''(0) = 0`` and
     ``s(1) = 1, s'(1) = ... = s''''(1) = 0``: nine conditions, nine unknowns.
     """
     # BEGIN SOLUTION
-    n = 9
-    rows, rhs = [], []
-    for k in range(4):                      # derivatives 0..3 vanish at tau = 0
-        row = np.zeros(n)
-        row[k] = np.prod(np.arange(1, k + 1))
-        rows.append(row)
-        rhs.append(0.0)
-    for k in range(5):                      # value 1, derivatives 1..4 vanish at tau = 1
-        row = np.array([_falling(i, k) for i in range(n)], dtype=float)
-        rows.append(row)
-        rhs.append(1.0 if k == 0 else 0.0)
-    return np.linalg.solve(np.array(rows), np.array(rhs))
+    conditions, values = np.zeros((9, 9)), np.zeros(9)
+    for k in range(4):                      # s^(k)(0) = k! c_k = 0 for k = 0..3
+        conditions[k, k] = math.factorial(k)
+    for k in range(5):                      # s(1) = 1 and s^(k)(1) = 0 for k = 1..4
+        conditions[4 + k] = [_falling(i, k) for i in range(9)]
+    values[4] = 1.0
+    return np.linalg.solve(conditions, values)
     # END SOLUTION
 
 

@@ -111,18 +111,3 @@ def test_batch_marks_diverged_copies_and_keeps_the_others():
     assert list(blog.diverged_step >= 0) == [False, True, False, True]
     m = batch_metrics(run, blog)
     assert m[1] is None and m[0]["rmse"]["combined"] > 0
-
-
-def test_without_the_vectorised_module_the_batch_loops_over_scalar_seeds(monkeypatch):
-    """The student release has no aerial_mobility.vectorized: --seeds and --sweep still work."""
-    from aerial_mobility import batch as batch_module
-    monkeypatch.setattr(batch_module, "vectorized", None)
-    run = ex.q3_3d("setpoint", "l1", "time", total_time=2.0)
-    summary = ex.execute_seeds(run, 3, seed=5)
-    singles = [ex.execute(run, seed=5 + i).metrics["rmse"]["combined"] for i in range(3)]
-    assert summary.metrics["rmse"]["combined"] == pytest.approx(np.mean(singles), rel=1e-12)
-    assert summary.std["rmse"]["combined"] == pytest.approx(np.std(singles), rel=1e-9)
-    blog = simulate_batch(ex.q2_2d((1.0, 1.0)), 3, seed=0,
-                          gains={"K_Ptau": [150, 0.5, 150], "K_Dtau": [25, 0.0, 25]})
-    assert list(blog.diverged_step >= 0) == [False, True, False]
-    assert blog.p.shape == (629, 3, 2) and np.isnan(blog.p[-1, 1]).all()

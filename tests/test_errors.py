@@ -30,7 +30,6 @@ BAD_INVOCATIONS = [
     ("3d", ["2", "--total-time", "1e6"], "--total-time"),
     ("2d", ["3", "--Q", "1", "1", "1", "1", "1", "-1"], "--Q"),
     ("2d", ["3", "--R", "1", "0"], "--R"),
-    ("2d", ["3", "--Q", "0", "1", "1", "1", "1", "1"], "--Q/--R"),
     ("3d", ["3", "--controller", "l1", "--As", "0.5"], "--As"),
     ("3d", ["3", "--controller", "l1", "--lpf-alpha", "1"], "--lpf-alpha"),
     ("3d", ["3", "--controller", "l1", "--lpf-alpha", "-0.1"], "--lpf-alpha"),
@@ -80,6 +79,15 @@ def test_bad_invocation_exits_2_with_one_line(vehicle, argv, named, capsys, tmp_
     assert not list(tmp_path.iterdir())               # nothing was run or written
 
 
+@pytest.mark.A3
+def test_undetectable_Q_on_the_command_line(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main("2d", ["3", "--Q", "0", "1", "1", "1", "1", "1"])
+    assert exit_info.value.code == 2
+    [line] = capsys.readouterr().err.strip().splitlines()
+    assert "--Q/--R" in line and "stabilising" in line
+
+
 @pytest.mark.parametrize("script, args", [
     ("2d.py", ["2", "--gains", "1", "2"]),
     ("quadrotor.py", ["3", "--lpf-alpha", "1.5", "--controller", "l1"]),
@@ -93,6 +101,7 @@ def test_bad_invocation_as_a_process(run, script, args):
     assert proc.stdout == ""
 
 
+@pytest.mark.A2
 def test_diverging_run_is_reported_and_the_others_go_on(run, tmp_path):
     """Attitude gains far too low: the planar vehicle flips; named step, time, quantity."""
     out = tmp_path / "r.json"
@@ -110,6 +119,7 @@ def test_diverging_run_is_reported_and_the_others_go_on(run, tmp_path):
     assert all(v is None for v in entry["metrics"]["rise_time"].values())
 
 
+@pytest.mark.B2
 def test_runaway_attitude_gains_stop_the_run_cleanly(run):
     proc = run("quadrotor.py", "2", "--no-vis", "--no-plot", "--task", "setpoint",
                "--gains", "10", "10", "200000", "0")
@@ -119,6 +129,7 @@ def test_runaway_attitude_gains_stop_the_run_cleanly(run):
     assert "nan" not in proc.stdout.lower()
 
 
+@pytest.mark.B1
 def test_non_finite_state_names_step_time_and_quantity():
     from aerial_mobility.simulation import simulate
     from aerial_mobility.trajectories import Setpoint
@@ -132,6 +143,7 @@ def test_non_finite_state_names_step_time_and_quantity():
     assert len(log.t) == 6 and np.all(np.isfinite(log.p))
 
 
+@pytest.mark.A2
 def test_one_diverged_run_does_not_stop_the_question(monkeypatch, capsys, tmp_path):
     from aerial_mobility import experiments as ex
     monkeypatch.chdir(tmp_path)
@@ -155,6 +167,7 @@ rotor_forces = st.lists(st.floats(-0.5, 0.5, allow_nan=False), min_size=4, max_s
 
 @settings(max_examples=60, deadline=None)
 @given(st.lists(rotor_forces, min_size=1, max_size=40), st.integers(0, 2**32 - 1))
+@pytest.mark.B1
 def test_random_rotor_inputs_keep_the_quaternion_unit_and_u_clipped(inputs, seed):
     robot = Quadrotor(seed=seed)
     for u in inputs:
@@ -168,6 +181,7 @@ def test_random_rotor_inputs_keep_the_quaternion_unit_and_u_clipped(inputs, seed
 
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.floats(-1.0, 1.0, allow_nan=False), min_size=2, max_size=2))
+@pytest.mark.A1
 def test_planar_dynamics_stores_the_clipped_u(u):
     robot = Quadrotor_2D(seed=0)
     robot.dynamics(np.array(u))

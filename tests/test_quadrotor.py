@@ -29,17 +29,24 @@ def test_parameters_and_actuation_are_the_assignments():
     assert r.total_step == int(3 * math.pi / 0.01 + 1)
 
 
+@pytest.mark.B1
 def test_hover_holds_with_noise_off():
     r = quiet(Quadrotor())
     for _ in range(300):
         r.dynamics(r.u)
     np.testing.assert_allclose(r.p, 0, atol=1e-12)
+
+
+@pytest.mark.B2
+def test_cascaded_control_holds_hover():
+    r = quiet(Quadrotor())
     for _ in range(300):                              # |n| = 0: vertical f_d, no NaN
         r.dynamics(r.cascaded_control(ZERO, ZERO, ZERO, 0.0))
     assert np.all(np.isfinite(r.p)) and np.allclose(r.p, 0, atol=1e-10)
     np.testing.assert_allclose(r.q, [1, 0, 0, 0], atol=1e-10)
 
 
+@pytest.mark.B2
 def test_pure_vertical_commands_do_not_divide_by_zero():
     r = quiet(Quadrotor())
     with np.errstate(all="raise"):
@@ -47,6 +54,7 @@ def test_pure_vertical_commands_do_not_divide_by_zero():
     assert np.all(np.isfinite(u)) and u.sum() > r.m * r.g
 
 
+@pytest.mark.B2
 def test_yaw_only_setpoint_turns_about_z_without_moving():
     r = quiet(Quadrotor())
     for _ in range(400):
@@ -59,6 +67,7 @@ def test_yaw_only_setpoint_turns_about_z_without_moving():
     assert abs(r.p[2]) < 2e-3
 
 
+@pytest.mark.B2
 def test_setpoint_is_reached():
     r = quiet(Quadrotor())
     p_d = np.array([1.0, 1.0, 1.0])
@@ -67,6 +76,7 @@ def test_setpoint_is_reached():
     np.testing.assert_allclose(r.p, p_d, atol=1e-3)
 
 
+@pytest.mark.B3
 def test_integral_control_removes_the_constant_disturbance_offset():
     integral = ex.execute(ex.q3_3d("setpoint", "integral", "constant"), noise=False)
     cascaded = ex.execute(ex.q3_3d("setpoint", "cascaded", "constant"), noise=False)
@@ -82,6 +92,7 @@ def test_integral_control_removes_the_constant_disturbance_offset():
     np.testing.assert_allclose(integral.log.d_hat[-1], [0.5, 0.5, 1.0], atol=0.02)
 
 
+@pytest.mark.B3
 def test_l1_beats_integral_on_the_spiral_with_time_variant_disturbance():
     results = {c: ex.execute(ex.q3_3d("spiral", c, "time"), seed=11) for c in ("integral", "l1")}
     for r in results.values():
@@ -90,6 +101,7 @@ def test_l1_beats_integral_on_the_spiral_with_time_variant_disturbance():
     assert results["l1"].metrics["rmse"]["combined"] < results["integral"].metrics["rmse"]["combined"]
 
 
+@pytest.mark.B3
 def test_l1_estimate_tracks_the_disturbance():
     result = ex.execute(ex.q3_3d("setpoint", "l1", "time"), noise=False)
     d = ex.time_variant_disturbance(result.log.t)
@@ -97,6 +109,7 @@ def test_l1_estimate_tracks_the_disturbance():
     assert np.max(np.abs(result.log.d_hat[late] - d[late])) < 0.2
 
 
+@pytest.mark.B3
 def test_best_ki_is_the_lowest_spiral_rmse_of_the_three():
     rmse = {ki: ex.execute(ex.q3_3d("spiral", "integral", "constant", ki)).metrics["rmse"]["combined"]
             for ki in ex.KI_VALUES}

@@ -30,6 +30,7 @@ def test_B_and_its_inverse_are_consistent():
     assert T == pytest.approx(0.3) and tau == pytest.approx(0.0325 * 0.1)
 
 
+@pytest.mark.A1
 def test_hover_with_noise_off_stays_at_hover():
     r = quiet(Quadrotor_2D())
     for _ in range(500):
@@ -37,20 +38,28 @@ def test_hover_with_noise_off_stays_at_hover():
     np.testing.assert_allclose(r.p, 0, atol=1e-12)
     np.testing.assert_allclose(r.v, 0, atol=1e-12)
     assert abs(r.theta) < 1e-12 and abs(r.omega) < 1e-12
-    # and the hover controllers keep it there
-    for control in (lambda: r.cascaded_control(np.zeros(2), np.zeros(2), np.zeros(2)),
-                    lambda: r.linear_control(np.zeros(2))):
-        for _ in range(200):
-            r.dynamics(control())
-        np.testing.assert_allclose(r.p, 0, atol=1e-10)
 
 
+@pytest.mark.parametrize("controller", [
+    pytest.param(lambda r: r.cascaded_control(np.zeros(2), np.zeros(2), np.zeros(2)),
+                 marks=pytest.mark.A2, id="cascaded"),
+    pytest.param(lambda r: r.linear_control(np.zeros(2)), marks=pytest.mark.A3, id="lqr")])
+def test_hover_controllers_keep_hover(controller):
+    r = quiet(Quadrotor_2D())
+    for _ in range(200):
+        r.dynamics(controller(r))
+    np.testing.assert_allclose(r.p, 0, atol=1e-10)
+    np.testing.assert_allclose(r.u, [r.m * r.g / 2] * 2, rtol=1e-12)
+
+
+@pytest.mark.A1
 def test_dynamics_clips_and_stores_u():
     r = quiet(Quadrotor_2D())
     r.dynamics([-1.0, 10.0])
     np.testing.assert_array_equal(r.u, [0.0, r.umax])
 
 
+@pytest.mark.A1
 def test_same_seed_same_noise_and_reset():
     a, b = Quadrotor_2D(seed=7), Quadrotor_2D(seed=7)
     for _ in range(50):
@@ -66,23 +75,42 @@ def test_same_seed_same_noise_and_reset():
     np.testing.assert_array_equal(a.v, c.v)
 
 
+def numerical_hover_model(robot, h=1e-6):
+    """(A, B) of the hover linearisation, by central differences of the robot's own model.
+
+    Independent of lqr_hover_model: one Euler step gives x' = (x_next - x) / dt exactly;
+    inputs are [T/m - g, tau/J] as in the assignment.
+    """
+    def xdot(x, U):
+        robot.reset()
+        robot.sigma_t = robot.sigma_r = 0.0
+        robot.p, robot.v = x[:2].copy(), x[2:4].copy()
+        robot.theta, robot.omega = x[4], x[5]
+        robot.umin, robot.umax = -np.inf, np.inf          # no clipping while probing
+        before = x.copy()
+        robot.dynamics(robot.B_inv @ np.array([robot.m * (U[0] + robot.g), robot.J * U[1]]))
+        after = np.array([*robot.p, *robot.v, robot.theta, robot.omega])
+        return (after - before) / robot.dt
+    x0, U0 = np.zeros(6), np.zeros(2)
+    jacobian_x = [(xdot(x0 + h * e, U0) - xdot(x0 - h * e, U0)) / (2 * h) for e in np.eye(6)]
+    jacobian_u = [(xdot(x0, U0 + h * e) - xdot(x0, U0 - h * e)) / (2 * h) for e in np.eye(2)]
+    return np.column_stack(jacobian_x), np.column_stack(jacobian_u)
+
+
+@pytest.mark.A3
 def test_lqr_gain_equals_an_independent_riccati_solution():
     r = Quadrotor_2D()
     r.Q_lqr = np.diag([3.0, 5.0, 1.0, 2.0, 0.5, 0.2])
     r.R_lqr = np.diag([0.7, 0.01])
-    # independent construction of the hover model, straight from the assignment
-    g = 9.81
-    A = np.zeros((6, 6))
-    A[0, 2] = A[1, 3] = A[4, 5] = 1
-    A[2, 4] = -g
-    B = np.zeros((6, 2))
-    B[3, 0] = B[5, 1] = 1
+    A, B = numerical_hover_model(Quadrotor_2D())
     P = scipy.linalg.solve_continuous_are(A, B, r.Q_lqr, r.R_lqr)
     K = np.linalg.solve(r.R_lqr, B.T @ P)
-    np.testing.assert_allclose(r.K_lqr, K, rtol=1e-8, atol=1e-10)
-    np.testing.assert_array_equal(lqr_hover_model(g)[0], A)
+    np.testing.assert_allclose(r.K_lqr, K, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(lqr_hover_model(9.81)[0], A, atol=1e-6)
+    np.testing.assert_allclose(lqr_hover_model(9.81)[1], B, atol=1e-6)
 
 
+@pytest.mark.A3
 def test_lqr_gain_is_computed_once_per_weights(monkeypatch):
     import control
     calls = []
@@ -113,6 +141,7 @@ def test_bad_attributes_raise_value_error_with_the_reason(name, value, reason):
         setattr(r, name, value)
 
 
+@pytest.mark.A3
 def test_undetectable_Q_is_reported_when_the_gain_is_needed():
     r = Quadrotor_2D()
     r.Q_lqr = np.diag([0.0, 1, 1, 1, 1, 1])             # x itself unseen: no stabilising gain

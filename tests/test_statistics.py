@@ -3,11 +3,12 @@ import json
 import re
 
 import numpy as np
+import pytest
 
 from aerial_mobility import experiments as ex
-from aerial_mobility import report
 
 
+@pytest.mark.A2
 def test_seeds_give_mean_and_std(run, tmp_path):
     out = tmp_path / "s.json"
     proc = run("2d.py", "2", "--no-vis", "--no-plot", "--seeds", "8", "--json", out)
@@ -25,6 +26,7 @@ def test_seeds_give_mean_and_std(run, tmp_path):
     assert abs(data[0]["metrics"]["rmse"]["combined"] - single) < 0.05 * single
 
 
+@pytest.mark.B2
 def test_sweep_heat_map_and_best_cell(run, tmp_path):
     out = tmp_path / "sweep.json"
     proc = run("quadrotor.py", "2", "--task", "spiral", "--no-vis", "--sweep", "K_P=2:8:3",
@@ -45,23 +47,25 @@ def test_sweep_heat_map_and_best_cell(run, tmp_path):
     assert len(heat_maps) == 1 and heat_maps[0].stat().st_size > 10_000
 
 
+@pytest.mark.A2
 def test_setpoint_sweep_compares_rise_time(run, tmp_path):
     proc = run("2d.py", "2", "--no-vis", "--no-plot", "--sweep", "K_P=2:8:4", "--seeds", "2")
     assert proc.returncode == 0, proc.stderr
     assert "rise time" in proc.stdout and "K_P = 8" in proc.stdout
 
 
-def test_report_has_every_question_in_order(tmp_path):
-    out = report.build_report(2, tmp_path / "REPORT.md", progress=open("/dev/null", "w"))
-    text = out.read_text()
-    headings = re.findall(r"^## `(\S+) (\d)`", text, flags=re.M)
-    assert headings == [("2d.py", "1"), ("2d.py", "2"), ("2d.py", "3"), ("2d.py", "4"),
-                        ("2d.py", "5"), ("quadrotor.py", "1"), ("quadrotor.py", "2"),
-                        ("quadrotor.py", "3")]
-    for q in (2, 3, 4, 5):
-        for r in ex.all_runs_2d(q):
-            assert f"| {r.variant} |" in text
-    links = re.findall(r"\]\((report/[^)]+\.png)\)", text)
-    assert len(links) == 36
-    assert all((tmp_path / link).exists() for link in links)
-    assert "0.31243824161106704" in text                  # the 2D printout is included
+@pytest.mark.B3
+def test_without_the_vectorised_module_the_batch_loops_over_scalar_seeds(monkeypatch):
+    """The student release has no aerial_mobility.vectorized: --seeds and --sweep still work."""
+    from aerial_mobility import batch as batch_module
+    from aerial_mobility.batch import simulate_batch
+    monkeypatch.setattr(batch_module, "vectorized", None)
+    run = ex.q3_3d("setpoint", "l1", "time", total_time=2.0)
+    summary = ex.execute_seeds(run, 3, seed=5)
+    singles = [ex.execute(run, seed=5 + i).metrics["rmse"]["combined"] for i in range(3)]
+    assert summary.metrics["rmse"]["combined"] == pytest.approx(np.mean(singles), rel=1e-12)
+    assert summary.std["rmse"]["combined"] == pytest.approx(np.std(singles), rel=1e-9)
+    blog = simulate_batch(ex.q2_2d((1.0, 1.0)), 3, seed=0,
+                          gains={"K_Ptau": [150, 0.5, 150], "K_Dtau": [25, 0.0, 25]})
+    assert list(blog.diverged_step >= 0) == [False, True, False]
+    assert blog.p.shape == (629, 3, 2) and np.isnan(blog.p[-1, 1]).all()

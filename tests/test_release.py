@@ -1,0 +1,153 @@
+"""The student release and the grader (instructor tree only; left out of the release)."""
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from aerial_mobility import grade, release
+
+from conftest import ROOT
+
+ALL_PROBLEMS = " or ".join(grade.marker(p) for p in grade.POINTS)
+
+
+@pytest.fixture(scope="module")
+def student(tmp_path_factory):
+    out = tmp_path_factory.mktemp("student")
+    blocks = release.write_release(out, force=True)
+    return out, blocks
+
+
+def run_pytest(project, *args):
+    """All tests of ``project`` with its package; returns {nodeid: {markers, outcome}}."""
+    results = project / "results.json"
+    env = dict(os.environ, PYTHONPATH=str(project), AM_GRADE_RESULTS=str(results),
+               MPLBACKEND="Agg")
+    env.pop("DISPLAY", None)
+    subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests",
+                    *args], cwd=project, env=env, capture_output=True, text=True, timeout=900)
+    data = json.loads(results.read_text())
+    results.unlink()
+    assert data["package"] == str(project / "aerial_mobility")
+    return data["results"]
+
+
+def test_every_problem_has_a_marked_block_and_a_docstring():
+    blocks = release.all_blocks()
+    assert {b.problem.split(" ")[0] for b in blocks} == set(grade.POINTS)
+    assert {"B-3 (integral)", "B-3 (L1)"} <= {b.problem for b in blocks}
+    names = {b.function for b in blocks}
+    assert {"Quadrotor_2D.dynamics", "Quadrotor_2D.cascaded_control",
+            "Quadrotor_2D.linear_control", "Quadrotor.dynamics", "Quadrotor.cascaded_control",
+            "Quadrotor._integral_update", "Quadrotor._l1_update", "Figure8.update",
+            "Spiral.update", "rest_to_rest_coefficients", "flatness_2d"} <= names
+
+
+def test_release_has_no_solution_line_and_imports(student):
+    out, blocks = student
+    release_lines = set()
+    for path in out.rglob("*"):
+        if path.is_file() and path.suffix in (".py", ".md", ".toml"):
+            release_lines |= {line.strip() for line in path.read_text().splitlines()}
+    leaked = [(b.path, line.strip()) for b in blocks for line in b.lines
+              if any(c.isalnum() for c in line) and not line.strip().startswith("#")
+              and line.strip() in release_lines]
+    assert leaked == []
+    assert not (out / "aerial_mobility" / "vectorized.py").exists()
+    assert not (out / "tests" / "test_release.py").exists()
+    code = ("from aerial_mobility import Quadrotor_2D, Quadrotor; import aerial_mobility.cli, "
+            "aerial_mobility.report, aerial_mobility.grade; Quadrotor_2D(); Quadrotor()")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=out, capture_output=True, text=True,
+                          env=dict(os.environ, PYTHONPATH=str(out)))
+    assert proc.returncode == 0, proc.stderr
+    readme = (out / "README.md").read_text()
+    assert "Please only complete the '...' parts" in readme and "pytest -m A2" in readme
+
+
+def test_a_missing_stub_is_one_line_with_problem_function_and_place(student):
+    out, _ = student
+    proc = subprocess.run([sys.executable, "2d.py", "2", "--no-vis", "--no-plot"], cwd=out,
+                          capture_output=True, text=True, stdin=subprocess.DEVNULL,
+                          env=dict(os.environ, PYTHONPATH=str(out), MPLBACKEND="Agg"))
+    assert proc.returncode == 1
+    [line] = proc.stderr.strip().splitlines()
+    assert "Traceback" not in proc.stderr
+    assert line.startswith("2d.py: Problem A-2: complete Quadrotor_2D.cascaded_control (")
+    where = line.rsplit("(", 1)[1].rstrip(")")
+    path, number = where.split(":")
+    stub_line = (out / path).read_text().splitlines()[int(number) - 1]
+    assert "raise NotImplementedError('Problem A-2" in stub_line
+
+
+def test_in_the_release_infrastructure_passes_and_exactly_the_problem_tests_fail(student):
+    out, _ = student
+    results = run_pytest(out)
+    problem = {k: r for k, r in results.items() if r["markers"]}
+    infra = {k: r for k, r in results.items() if not r["markers"]}
+    assert len(problem) > 40 and len(infra) > 60
+    assert [k for k, r in infra.items() if r["outcome"] != "passed"] == []
+    assert [k for k, r in problem.items() if r["outcome"] != "failed"] == []
+
+
+def test_failing_stub_tests_say_which_problem(student):
+    out, _ = student
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                           "-m", "A2", "tests/test_quadrotor_2d.py"], cwd=out,
+                          capture_output=True, text=True,
+                          env=dict(os.environ, PYTHONPATH=str(out), MPLBACKEND="Agg"))
+    assert "Problem A-2 not implemented yet (complete Quadrotor_2D.cascaded_control" in proc.stdout
+
+
+def test_grades_zero_on_the_release_full_on_the_solution_and_after_the_round_trip(student,
+                                                                                   tmp_path):
+    out, _ = student
+    zero = grade.score(grade.run_tests(out))
+    assert all(r["points"] == 0 and r["total"] > 0 for r in zero)
+    full = grade.score(grade.run_tests(ROOT))
+    assert [r["points"] for r in full] == list(grade.POINTS.values())
+    trip = tmp_path / "trip"
+    shutil.copytree(out, trip)
+    assert release.fill_in(trip) == len(release.all_blocks())
+    for rel in ("aerial_mobility/quadrotor_2d.py", "aerial_mobility/quadrotor.py",
+                "aerial_mobility/trajectories.py"):
+        assert (trip / rel).read_text() == (ROOT / rel).read_text()
+    restored = grade.score(grade.run_tests(trip))
+    assert [r["points"] for r in restored] == list(grade.POINTS.values())
+
+
+def test_grade_command_prints_the_table_and_json(student, tmp_path):
+    out, _ = student
+    report = tmp_path / "grade.json"
+    proc = subprocess.run([sys.executable, "-m", "aerial_mobility.grade", str(out), "--json",
+                           str(report)], capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
+    assert "B-2" in proc.stdout and "0.0 / 100" in proc.stdout
+    data = json.loads(report.read_text())
+    assert data["total"] == 0 and data["max_total"] == 100
+    assert [p["problem"] for p in data["problems"]] == list(grade.POINTS)
+
+
+def test_release_refuses_a_non_empty_outdir_and_unbalanced_markers(tmp_path):
+    busy = tmp_path / "busy"
+    busy.mkdir()
+    (busy / "keep.txt").write_text("x")
+    proc = subprocess.run([sys.executable, "-m", "aerial_mobility.release", str(busy)],
+                          capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 2 and "--force" in proc.stderr
+    assert (busy / "keep.txt").exists()
+    broken = tmp_path / "broken"
+    for rel in release.project_files():
+        (broken / rel).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(ROOT / rel, broken / rel)
+    path = broken / "aerial_mobility" / "trajectories.py"
+    lines = path.read_text().splitlines(keepends=True)
+    end = next(i for i, l in enumerate(lines) if l.strip() == release.END)
+    del lines[end]
+    path.write_text("".join(lines))
+    with pytest.raises(release.MarkerError, match=r"aerial_mobility/trajectories.py:\d+: "
+                                                  r"# BEGIN SOLUTION"):
+        release.write_release(tmp_path / "never", root=broken)
+    assert not (tmp_path / "never").exists()
