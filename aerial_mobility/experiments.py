@@ -153,7 +153,20 @@ def gains_dict(gains):
 
 
 def _fmt(values):
+    """'[1, 0.5]': how a vector reads in tables and variant names."""
     return "[" + ", ".join(f"{v:g}" for v in values) + "]"
+
+
+def _vec(values):
+    """A vector parameter as JSON-friendly floats."""
+    return [float(v) for v in values]
+
+
+def param_text(value):
+    """A parameter as a table cell: vectors as '[6, 4, 150, 25]', numbers with %g."""
+    if isinstance(value, (list, tuple)):
+        return _fmt(value)
+    return f"{value:g}" if isinstance(value, float) else str(value)
 
 
 def slug(text):
@@ -165,27 +178,27 @@ def slug(text):
 # ------------------------------------------------------------------ 2D runs
 def run_2d_cascaded(question, variant, trajectory, gains, total_time, **params):
     return Run(question, variant, "2d", "cascaded", trajectory, total_time,
-               params={"controller": "cascaded", **params, "gains": _fmt(gains)},
+               params={"controller": "cascaded", **params, "gains": _vec(gains)},
                settings=gains_dict(gains))
 
 
 def q2_2d(setpoint=(1.0, 1.0), gains=GAINS_2D["tuned"], total_time=2 * math.pi, name=None):
     variant = name or slug(f"setpoint_{_fmt(setpoint)}_gains_{_fmt(gains)}")
     return run_2d_cascaded(2, variant, Setpoint(setpoint), gains, total_time,
-                           setpoint=_fmt(setpoint))
+                           setpoint=_vec(setpoint))
 
 
 def q3_2d(controller="lqr", setpoint=(1.0, 1.0), Q=LQR_Q, R=LQR_R, theta0=0.0,
           gains=GAINS_2D["tuned"], total_time=2 * math.pi, name=None):
-    params = {"controller": controller, "setpoint": _fmt(setpoint), "theta0": round(theta0, 4)}
+    params = {"controller": controller, "setpoint": _vec(setpoint), "theta0": round(theta0, 4)}
     settings = {"theta": float(theta0)}
     if controller == "lqr":
-        params.update(Q=_fmt(Q), R=_fmt(R))
+        params.update(Q=_vec(Q), R=_vec(R))
         settings.update(Q_lqr=np.asarray(Q, dtype=float), R_lqr=np.asarray(R, dtype=float))
     else:
-        params["gains"] = _fmt(gains)
+        params["gains"] = _vec(gains)
         settings.update(gains_dict(gains))
-    variant = name or slug("_".join(f"{k}_{v}" for k, v in params.items()))
+    variant = name or slug("_".join(f"{k}_{param_text(v)}" for k, v in params.items()))
     return Run(3, variant, "2d", controller, Setpoint(setpoint), total_time, params, settings)
 
 
@@ -243,7 +256,7 @@ def q2_3d(task="setpoint", yaw="zero", gains=GAINS_3D["tuned"], total_time=3 * m
           name=None):
     variant = name or slug(f"{task}_yaw_{yaw}_gains_{_fmt(gains)}")
     return Run(2, variant, "3d", "cascaded", _trajectory_3d(task, yaw, total_time), total_time,
-               params={"task": task, "yaw": yaw, "gains": _fmt(gains)},
+               params={"task": task, "yaw": yaw, "gains": _vec(gains)},
                settings=gains_dict(gains))
 
 
@@ -258,8 +271,8 @@ def q3_3d(task="setpoint", controller="integral", disturbance="constant", ki=BES
     elif controller == "l1":
         params.update(A_s=A_s, lpf_alpha=lpf_alpha)
         settings.update(A_s=A_s, lpf_alpha=lpf_alpha)
-    params["gains"] = _fmt(gains)
-    variant = name or slug("_".join(f"{k}_{v}" for k, v in params.items()))
+    params["gains"] = _vec(gains)
+    variant = name or slug("_".join(f"{k}_{param_text(v)}" for k, v in params.items()))
     return Run(3, variant, "3d", controller, _trajectory_3d(task, "zero", total_time),
                total_time, params, settings, disturbance)
 

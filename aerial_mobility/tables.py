@@ -4,7 +4,7 @@ as aligned text for the terminal and as Markdown for the report.
 A row shows a metric as a number, as ``mean ± std`` over seeds, or as '—' where it
 does not apply (an axis without a step) or the run diverged.
 """
-from .experiments import AXES
+from .experiments import AXES, param_text
 
 
 def _cell(mean, std=None, fmt="{:.3g}", scale=1.0):
@@ -23,9 +23,9 @@ def table(summaries, vehicle):
     keys = []
     for s in summaries:
         keys += [k for k in s.run.params if k not in keys]
+    text = lambda s, k: param_text(s.run.params[k]) if k in s.run.params else ""
     differing = [k for k in keys
-                 if len({str(s.run.params.get(k, "")) for s in summaries}) > 1
-                 or len(summaries) == 1]
+                 if len({text(s, k) for s in summaries}) > 1 or len(summaries) == 1]
     seeds = any(s.n_seeds > 1 for s in summaries)
     header = (["variant"] + differing + [f"rise {a} (s)" for a in axes]
               + [f"overshoot {a} (%)" for a in axes] + [f"RMSE {a} (m)" for a in axes]
@@ -37,7 +37,7 @@ def table(summaries, vehicle):
         sd = s.std or {"rise_time": {}, "overshoot_pct": {}, "rmse": {}}
         get = lambda d, group, axis: (d.get(group) or {}).get(axis)
         row = [s.run.variant + (" (DIVERGED)" if s.diverged else "")]
-        row += [str(s.run.params.get(k, "")) for k in differing]
+        row += [text(s, k) for k in differing]
         row += [_cell(get(m, "rise_time", a), get(sd, "rise_time", a)) for a in axes]
         row += [_cell(get(m, "overshoot_pct", a), get(sd, "overshoot_pct", a), "{:.1f}")
                 for a in axes]

@@ -231,9 +231,9 @@ def snapshot(html, time, path, chromium=None, size=(960, 720), timeout=90):
                "--virtual-time-budget=3000", f"--screenshot={path}", page_file.as_uri()]
         proc = subprocess.run(cmd, capture_output=True, timeout=timeout)
     if not path.exists():
-        raise RuntimeError(f"Chromium wrote no screenshot (exit {proc.returncode}): "
-                           + proc.stderr.decode(errors="replace").strip().splitlines()[-1:][0]
-                           if proc.stderr else "")
+        last = proc.stderr.decode(errors="replace").strip().splitlines()[-1:]
+        raise RuntimeError(f"Chromium wrote no screenshot (exit {proc.returncode})"
+                           + (f": {last[0]}" if last else ""))
     return path
 
 
@@ -254,36 +254,36 @@ def present(results, args, out, err):
     shown = [r for r in results if len(r.log.t) > 0]
     if not shown:
         return True
-    ok = True
     try:
-        ctx = session()
-        vis = ctx.__enter__()
+        with session() as vis:
+            return _present(vis, shown, args, out, err)
     except VisualizerUnavailable as exc:
         print(f"meshcat could not start ({exc}); continuing without animation", file=err)
         return not (args.html or args.snapshots)
-    try:
-        duration = build_scene(vis, shown)
-        print(f"\nmeshcat: open {vis.url()} to watch the animation ({duration:.1f} s at real "
-              "time; replay with 'reset' and 'play' under Animations; each run can be hidden "
-              "under Scene > runs)", file=out)
-        html = offline_html(vis) if (args.html or args.snapshots) else None
-        if args.html:
-            Path(args.html).write_text(html, encoding="utf-8")
-            print(f"meshcat: standalone HTML written to {args.html}", file=out)
-        if args.snapshots:
-            try:
-                paths = snapshot_paths(shown, args.snapshots)
-                paths[0].parent.mkdir(parents=True, exist_ok=True)
-                for t, path in zip(args.snapshots, paths):
-                    snapshot(html, t, path)
-                print("meshcat: snapshots " + ", ".join(str(p) for p in paths), file=out)
-            except (FileNotFoundError, RuntimeError, subprocess.TimeoutExpired) as exc:
-                print(f"--snapshots failed: {exc}", file=err)
-                ok = False
-        if not args.no_wait:
-            wait_for_enter(out)
-    finally:
-        ctx.__exit__(None, None, None)
+
+
+def _present(vis, results, args, out, err):
+    duration = build_scene(vis, results)
+    print(f"\nmeshcat: open {vis.url()} to watch the animation ({duration:.1f} s at real "
+          "time; replay with 'reset' and 'play' under Animations; each run can be hidden "
+          "under Scene > runs)", file=out)
+    ok = True
+    html = offline_html(vis) if (args.html or args.snapshots) else None
+    if args.html:
+        Path(args.html).write_text(html, encoding="utf-8")
+        print(f"meshcat: standalone HTML written to {args.html}", file=out)
+    if args.snapshots:
+        try:
+            paths = snapshot_paths(results, args.snapshots)
+            paths[0].parent.mkdir(parents=True, exist_ok=True)
+            for t, path in zip(args.snapshots, paths):
+                snapshot(html, t, path)
+            print("meshcat: snapshots " + ", ".join(str(p) for p in paths), file=out)
+        except (FileNotFoundError, RuntimeError, subprocess.TimeoutExpired) as exc:
+            print(f"--snapshots failed: {exc}", file=err)
+            ok = False
+    if not args.no_wait:
+        wait_for_enter(out)
     return ok
 
 
