@@ -39,23 +39,13 @@ class ScalarLoop:
                 setattr(robot, name, float(value))
         self.dt = self.robots[0].dt
 
-    @property
-    def sigma_t(self):
-        return self.robots[0].sigma_t
+    def _each(name):
+        """An attribute read from the first vehicle and set on all of them."""
+        return property(lambda self: getattr(self.robots[0], name),
+                        lambda self, value: [setattr(r, name, value) for r in self.robots])
 
-    @sigma_t.setter
-    def sigma_t(self, value):
-        for robot in self.robots:
-            robot.sigma_t = value
-
-    @property
-    def sigma_r(self):
-        return self.robots[0].sigma_r
-
-    @sigma_r.setter
-    def sigma_r(self, value):
-        for robot in self.robots:
-            robot.sigma_r = value
+    sigma_t = _each("sigma_t")
+    sigma_r = _each("sigma_r")
 
 
 def make_batch(run, n, seed=None, noise=None, gains=None):

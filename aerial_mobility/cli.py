@@ -331,7 +331,7 @@ def args_get(args, name):
 def _check_lqr(args):
     from .quadrotor_2d import Quadrotor_2D
     robot = Quadrotor_2D()
-    for name, value, n in (("Q", args.Q, 6), ("R", args.R, 2)):
+    for name, value in (("Q", args.Q), ("R", args.R)):
         if value is None:
             continue
         for v in value:
@@ -386,9 +386,10 @@ def build_runs(vehicle, args):
 
 
 # ---------------------------------------------------------------- output
-def model_printout(vehicle, out=sys.stdout):
+def model_printout(vehicle, out=None):
     """Question 1: the state after steps 0, 10 and 20 of a constant input, noise off."""
     from . import Quadrotor, Quadrotor_2D
+    out = out or sys.stdout
     if vehicle == "2d":
         robot = Quadrotor_2D()
         u = np.array([0.019, 0.023]) * 9.81

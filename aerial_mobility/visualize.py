@@ -32,7 +32,7 @@ VEHICLE_SCALE = 5.0
 ARM = 0.0325 * VEHICLE_SCALE          # drawn arm offset (m)
 COLORS = (0xff6a00, 0x1f77b4, 0x2ca02c, 0x9467bd, 0x8c564b, 0xe377c2, 0x17becf,
           0xbcbd22, 0x7f7f7f, 0xd62728)
-FRAME_STRIDE = 2                      # one animation frame every 2 steps (50 fps)
+FRAME_STRIDE = 1                      # one animation keyframe per simulation step (100 fps)
 CHROMIUM_CANDIDATES = ("chromium", "chromium-browser", "google-chrome")
 
 

@@ -57,7 +57,7 @@ def test_html_is_offline_and_holds_the_animation(html):
     base = "/meshcat/runs/setpoint_yaw_zero_gains_6_4_150_25"
     assert track["path"] == base + "/quad"
     keys = track["clip"]["tracks"][0]["keys"]
-    assert len(keys) == 151 and track["clip"]["fps"] == pytest.approx(50.0)   # 3 s, real time
+    assert len(keys) == 301 and track["clip"]["fps"] == pytest.approx(100.0)   # 3 s, real time
     drawn = {c["path"] for c in commands if c["type"] == "set_object"}
     assert {base + "/quad/body", base + "/quad/front", base + "/trail", base + "/desired"} <= drawn
     assert sum(p.startswith(base + "/quad/rotor") for p in drawn) == 4
