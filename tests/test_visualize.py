@@ -1,6 +1,7 @@
 """meshcat: offline HTML, snapshots, and no server left behind."""
 import os
 import re
+import select
 import signal
 import subprocess
 import sys
@@ -124,6 +125,9 @@ def test_ctrl_c_while_waiting_stops_the_server(tmp_path):
     output = b""
     deadline = time.time() + 60
     while b"Press Enter" not in output and time.time() < deadline:
+        ready, _, _ = select.select([master], [], [], 1.0)   # never block past the deadline
+        if not ready:
+            continue
         try:
             output += os.read(master, 4096)
         except OSError:
@@ -131,8 +135,13 @@ def test_ctrl_c_while_waiting_stops_the_server(tmp_path):
     assert b"Press Enter" in output, output.decode(errors="replace")
     assert set(meshcat_servers()) - before, "the server should run while waiting"
     os.killpg(proc.pid, signal.SIGINT)
-    proc.wait(timeout=30)
+    try:
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
     os.close(master)
+    assert proc.returncode == 0                     # Ctrl-C at the prompt is a normal end
     time.sleep(0.5)
     assert set(meshcat_servers()) - before == set()
     assert b"Traceback" not in output
