@@ -5,8 +5,9 @@ status 2) -> build the question's runs -> simulate -> table, JSON, figures,
 meshcat animation.
 
 Exit status: 0 all runs finished; 1 a run could not be made (e.g. an
-unimplemented stub in a student release); 2 a command-line mistake;
-3 at least one run diverged (its row says so, the others still ran).
+unimplemented stub in a student release) or a requested snapshot failed;
+2 a command-line mistake; 3 at least one run diverged (its row says so, the
+others still ran); 130 interrupted with Ctrl-C.
 """
 import argparse
 import json
@@ -22,7 +23,7 @@ import numpy as np
 from . import experiments as ex
 from . import validation
 
-EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_DIVERGED = 0, 1, 2, 3
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -175,7 +176,8 @@ def build_parser(vehicle):
                      "question runs all of its experiments and prints one table.\n\n"
                      "questions:\n" + "\n".join(lines)),
         epilog=("Exit status: 0 all runs finished, 1 a run could not be made, 2 a "
-                "command-line mistake, 3 a run diverged.\nFigures are saved under figures/."))
+                "command-line mistake, 3 a run diverged, 130 interrupted.\n"
+                "Figures are saved under figures/."))
     parser.add_argument("question", type=_question_type(tuple(questions)),
                         help="question number (%s)" % ", ".join(str(q) for q in questions))
     variant = parser.add_argument_group("variant options (select one run of a question)")
@@ -417,6 +419,9 @@ def main(vehicle, argv=None):
     except NotImplementedError as exc:     # a stub of the student release
         print(f"{SCRIPT[vehicle]}: {stub_message(exc)}", file=sys.stderr)
         return EXIT_FAILED
+    except KeyboardInterrupt:              # Ctrl-C during a run: the server is already stopped
+        print(f"{SCRIPT[vehicle]}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 def stub_message(exc):

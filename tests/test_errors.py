@@ -187,3 +187,23 @@ def test_planar_dynamics_stores_the_clipped_u(u):
     robot.dynamics(np.array(u))
     assert np.all(robot.u >= robot.umin) and np.all(robot.u <= robot.umax)
     np.testing.assert_array_equal(robot.u, np.clip(u, robot.umin, robot.umax))
+
+
+@pytest.mark.B2
+def test_ctrl_c_during_a_run_ends_with_one_line(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from conftest import ROOT
+    proc = subprocess.Popen([sys.executable, str(ROOT / "quadrotor.py"), "2", "--task", "spiral",
+                             "--total-time", "600", "--no-vis", "--no-plot"], cwd=tmp_path,
+                            env=dict(os.environ, PYTHONPATH=str(ROOT), MPLBACKEND="Agg"),
+                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    time.sleep(1.5)                                   # well inside the 60 001-step run
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130
+    assert err.strip() == "quadrotor.py: interrupted"
