@@ -33,6 +33,7 @@ ARM = 0.0325 * VEHICLE_SCALE          # drawn arm offset (m)
 COLORS = (0xff6a00, 0x1f77b4, 0x2ca02c, 0x9467bd, 0x8c564b, 0xe377c2, 0x17becf,
           0xbcbd22, 0x7f7f7f, 0xd62728)
 FRAME_STRIDE = 1                      # one animation keyframe per simulation step (100 fps)
+TRAIL_STEPS = 20                      # the trail grows in pieces of 20 steps (0.2 s)
 CHROMIUM_CANDIDATES = ("chromium", "chromium-browser", "google-chrome")
 
 
@@ -114,6 +115,21 @@ def add_line(vis, points, color, width=2):
                                                                      linewidth=width)))
 
 
+def add_trail(vis, points, color):
+    """The actual path as pieces of ``TRAIL_STEPS`` steps, hidden until flown.
+
+    Returns ``[(name, first step)]``; the animation makes each piece visible at its
+    first step, so the trail grows behind the vehicle.
+    """
+    pieces = []
+    for start in range(0, max(len(points) - 1, 1), TRAIL_STEPS):
+        name = f"{start:06d}"
+        add_line(vis[name], points[start:start + TRAIL_STEPS + 1], color, 2)
+        vis[name].set_property("visible", start == 0)
+        pieces.append((name, start))
+    return pieces
+
+
 def world_points(p, planar):
     """Positions in the 3D world: the planar (x, y) is drawn as (x, 0, y)."""
     p = np.asarray(p, dtype=float)
@@ -152,6 +168,7 @@ def build_scene(vis, results):
     from meshcat.animation import Animation
     planar = results[0].run.vehicle == "2d"
     vis.delete()
+    trails = []
     for i, result in enumerate(results):
         log, color = result.log, COLORS[i % len(COLORS)]
         run_vis = vis["runs"][result.run.variant]
@@ -160,7 +177,8 @@ def build_scene(vis, results):
         add_line(run_vis["desired"], desired, 0x888888, 1)
         run_vis["goal"].set_object(g.Sphere(0.02), g.MeshLambertMaterial(color=0x888888))
         run_vis["goal"].set_transform(tf.translation_matrix(desired[-1]))
-        add_line(run_vis["trail"], world_points(log.p, planar), color, 2)
+        pieces = add_trail(run_vis["trail"], world_points(log.p, planar), color)
+        trails.append((result.run.variant, pieces))
     set_camera(vis, planar)
 
     dt = results[0].log.t[1] - results[0].log.t[0] if len(results[0].log.t) > 1 else 0.01
@@ -171,6 +189,12 @@ def build_scene(vis, results):
         with anim.at_frame(vis, f) as frame:
             for result, T in zip(results, transforms):
                 frame["runs"][result.run.variant]["quad"].set_transform(T[min(k, len(T) - 1)])
+    for variant, pieces in trails:                # each piece appears when the vehicle starts it
+        for name, start in pieces:
+            for frame_index, visible in ((0, start == 0), (start // FRAME_STRIDE, True)):
+                with anim.at_frame(vis, frame_index) as frame:
+                    frame["runs"][variant]["trail"][name].set_property("visible", "boolean",
+                                                                       visible)
     vis.set_animation(anim, play=True, repetitions=1)
     return (n_frames - 1) * dt
 
@@ -201,6 +225,9 @@ SEEK_SCRIPT = """
       handled += 1;
       if (handled === %(commands)d) {
         viewer.animator.pause();
+        // through t = 0 first: the static page binds the animation before the trail
+        // pieces are hidden, and three.js only writes a property when its value changes
+        viewer.animator.seek(0);
         viewer.animator.seek(%(time)r);
         viewer.set_dirty();
       }

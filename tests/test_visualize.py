@@ -82,7 +82,7 @@ def test_poses_put_the_planar_vehicle_in_the_xz_plane():
 @pytest.mark.B2
 def test_three_snapshots_differ_and_show_the_vehicle(html, tmp_path):
     import matplotlib.image
-    images = []
+    images, orange_counts = [], []
     for t in (0.2, 1.0, 2.5):
         path = vz.snapshot(html, t, tmp_path / f"snap_{t}.png")
         img = matplotlib.image.imread(path)[..., :3]
@@ -91,10 +91,13 @@ def test_three_snapshots_differ_and_show_the_vehicle(html, tmp_path):
         r, g, b = img[..., 0], img[..., 1], img[..., 2]
         orange = (r > 0.6) & (g > 0.2) & (g < 0.55) & (b < 0.25)
         assert orange.sum() > 30, f"vehicle not visible at t = {t}"
+        orange_counts.append(int(orange.sum()))
         assert img.std() > 0.05                               # not a blank canvas
     for i in range(3):
         for j in range(i + 1, 3):
             assert np.abs(images[i] - images[j]).mean() > 1e-4, (i, j)
+    # the trail (the run's colour too) grows behind the vehicle
+    assert orange_counts[0] < orange_counts[2]
 
 
 @pytest.mark.B2
