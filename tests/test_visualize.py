@@ -57,12 +57,11 @@ def test_html_is_offline_and_holds_the_animation(html):
     base = "/meshcat/runs/setpoint_yaw_zero_gains_6_4_150_25"
     clips = {a["path"]: a["clip"] for a in animation["animations"]}
     keys = clips[base + "/quad"]["tracks"][0]["keys"]
-    track = {"clip": clips[base + "/quad"]}
     trail = sorted(p for p in clips if p.startswith(base + "/trail/"))
     assert len(trail) == 15                                   # 300 steps in pieces of 20
     last = clips[trail[-1]]["tracks"][0]
     assert last["type"] == "boolean" and [k["value"] for k in last["keys"]] == [False, True]
-    assert len(keys) == 301 and track["clip"]["fps"] == pytest.approx(100.0)   # 3 s, real time
+    assert len(keys) == 301 and clips[base + "/quad"]["fps"] == pytest.approx(100.0)   # 3 s, real time
     drawn = {c["path"] for c in commands if c["type"] == "set_object"}
     assert {base + "/quad/body", base + "/quad/front", base + "/trail/000000", base + "/desired"} <= drawn
     assert sum(p.startswith(base + "/quad/rotor") for p in drawn) == 4
