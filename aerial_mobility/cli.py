@@ -332,23 +332,18 @@ def args_get(args, name):
 
 def _check_lqr(args):
     from .quadrotor_2d import Quadrotor_2D
-    robot = Quadrotor_2D()
     for name, value in (("Q", args.Q), ("R", args.R)):
-        if value is None:
-            continue
-        for v in value:
+        for v in value or ():
             if v < 0 or (name == "R" and v == 0):
                 kind = "positive" if name == "R" else "non-negative"
                 raise ValueError(f"--{name} values must be {kind} (LQR needs Q positive "
                                  f"semidefinite, R positive definite), got {v:g}")
-        setattr(robot, f"{name}_lqr", value)
-    try:
-        robot.K_lqr
-    except NotImplementedError:       # a student release before A-3: the run will say so
-        return
-    except ValueError:
-        raise ValueError("--Q/--R: no stabilising LQR gain for these weights (every "
-                         "state needs a weight the controller can see, e.g. Q > 0)") from None
+    robot = Quadrotor_2D()
+    try:          # the setters compute the gain and refuse weights without a stabilising one
+        robot.Q_lqr = robot.Q_lqr if args.Q is None else args.Q
+        robot.R_lqr = robot.R_lqr if args.R is None else args.R
+    except ValueError as exc:
+        raise ValueError(f"--Q/--R: {exc}") from None
 
 
 def _check_combinations(parser, vehicle, args, flag_of):

@@ -106,8 +106,8 @@ class Quadrotor_2D:
 
     @Q_lqr.setter
     def Q_lqr(self, value):
-        self._Q_lqr = validation.weight_matrix("Q_lqr", value, 6, definite=False)
-        self._K_lqr = None
+        self._set_weights(validation.weight_matrix("Q_lqr", value, 6, definite=False),
+                          self._R_lqr)
 
     @property
     def R_lqr(self):
@@ -116,8 +116,20 @@ class Quadrotor_2D:
 
     @R_lqr.setter
     def R_lqr(self, value):
-        self._R_lqr = validation.weight_matrix("R_lqr", value, 2, definite=True)
-        self._K_lqr = None
+        self._set_weights(self._Q_lqr,
+                          validation.weight_matrix("R_lqr", value, 2, definite=True))
+
+    def _set_weights(self, Q, R):
+        """New weights and their gain; weights without a stabilising gain are refused."""
+        previous = self._Q_lqr, self._R_lqr, self._K_lqr
+        self._Q_lqr, self._R_lqr, self._K_lqr = Q, R, None
+        try:
+            self.K_lqr
+        except ValueError:
+            self._Q_lqr, self._R_lqr, self._K_lqr = previous
+            raise
+        except NotImplementedError:   # student release before A-3: computed when needed
+            pass
 
     @property
     def K_lqr(self):

@@ -142,8 +142,13 @@ def test_bad_attributes_raise_value_error_with_the_reason(name, value, reason):
 
 
 @pytest.mark.A3
-def test_undetectable_Q_is_reported_when_the_gain_is_needed():
+def test_weights_without_a_stabilising_gain_are_refused_when_set():
     r = Quadrotor_2D()
-    r.Q_lqr = np.diag([0.0, 1, 1, 1, 1, 1])             # x itself unseen: no stabilising gain
+    K = r.K_lqr.copy()
     with pytest.raises(ValueError, match="no stabilising LQR gain"):
-        r.linear_control(np.ones(2))
+        r.Q_lqr = np.diag([0.0, 1, 1, 1, 1, 1])         # x itself unseen
+    np.testing.assert_array_equal(r.Q_lqr, np.diag(Quadrotor_2D.DEFAULT_Q))   # unchanged
+    np.testing.assert_array_equal(r.K_lqr, K)
+    r.Q_lqr = np.diag([10.0, 10, 0, 0, 0, 0])           # semidefinite but detectable: fine
+    assert np.all(np.linalg.eigvals(lqr_hover_model(r.g)[0]
+                                    - lqr_hover_model(r.g)[1] @ r.K_lqr).real < 0)
