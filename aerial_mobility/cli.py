@@ -491,11 +491,8 @@ def _sweep(vehicle, args, run, noise):
               file=sys.stderr)
     if not args.no_plot:
         print(f"heat map: {plotting.plot_sweep(result, run)}")
-    if args.json:
+    if args.json:                 # one entry per cell, like the runs of a question
         with open(args.json, "w") as f:
-            json.dump({"question": args.question, "variant": run.variant, "metric": metric,
-                       "axes": {a.name: a.values.tolist() for a in result.axes},
-                       "mean": np.where(np.isnan(result.mean), None, result.mean).tolist(),
-                       "std": np.where(np.isnan(result.std), None, result.std).tolist(),
-                       "diverged": result.diverged.tolist(), "seeds": n_seeds}, f, indent=2)
+            json.dump([s.as_json() for s in result.summaries], f, indent=2)
+        print(f"JSON written to {args.json}")
     return EXIT_DIVERGED if result.diverged.any() else EXIT_OK

@@ -4,7 +4,8 @@
 simulates 10 x 10 x 10 copies together, draws a heat map of the mean metric and
 prints the best cell with mean ± std.
 """
-from dataclasses import dataclass
+import warnings
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -61,6 +62,7 @@ class SweepResult:
     std: np.ndarray
     diverged: np.ndarray      # seeds diverged per cell
     n_seeds: int
+    summaries: list           # one experiments.Summary per cell (grid order), for JSON
 
     def best(self):
         """Grid index of the best cell: lowest RMSE / rise time, overshoot closest to 0."""
@@ -72,22 +74,35 @@ class SweepResult:
 
 def run_sweep(run, axes, n_seeds, seed, metric):
     """Simulate the grid of ``axes`` x ``n_seeds`` copies of ``run`` as one batch."""
+    from . import metrics
+    from .experiments import AXES, GAIN_NAMES, Summary, null_metrics, slug
     shape = tuple(len(a.values) for a in axes)
     grids = np.meshgrid(*[a.values for a in axes], indexing="ij")
     gains = {a.name: np.repeat(g.ravel(), n_seeds) for a, g in zip(axes, grids)}
     n = int(np.prod(shape)) * n_seeds
     batch = make_batch(run, n, seed, gains=gains)
-    blog = simulate_batch(run, n, batch=batch)
-    values = np.array([np.nan if v is None else v
-                       for v in (cell_value(m, metric) for m in batch_metrics(run, blog))])
-    values = values.reshape(shape + (n_seeds,))
-    diverged = (blog.diverged_step >= 0).reshape(shape + (n_seeds,)).sum(-1)
-    with np.errstate(all="ignore"):
-        import warnings
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)      # all-NaN cells
-            mean, std = np.nanmean(values, -1), np.nanstd(values, -1)
-    return SweepResult(axes, metric, mean, std, diverged, n_seeds)
+    per_copy = batch_metrics(run, simulate_batch(run, n, batch=batch))
+    values = np.full(shape + (n_seeds,), np.nan)
+    summaries = []
+    for cell, index in enumerate(np.ndindex(shape)):
+        copies = per_copy[cell * n_seeds:(cell + 1) * n_seeds]
+        values[index] = [np.nan if v is None else v for v in (cell_value(m, metric) for m in copies)]
+        cell_gains = {a.name: float(a.values[i]) for a, i in zip(axes, index)}
+        params = {**run.params, **cell_gains}
+        if "gains" in params:                       # keep the gains list consistent
+            params["gains"] = [cell_gains.get(name, g) for name, g in zip(GAIN_NAMES,
+                                                                          params["gains"])]
+        cell_run = replace(run, params=params,
+                           variant=slug(run.variant + "_" + "_".join(
+                               f"{k}_{v:g}" for k, v in cell_gains.items())))
+        mean, std, n_ok = metrics.aggregate(copies)
+        summaries.append(Summary(cell_run, mean or null_metrics(AXES[run.vehicle]), std,
+                                 n_seeds, n_seeds - n_ok))
+    diverged = np.array([s.n_diverged for s in summaries]).reshape(shape)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)          # all-NaN cells
+        mean, std = np.nanmean(values, -1), np.nanstd(values, -1)
+    return SweepResult(axes, metric, mean, std, diverged, n_seeds, summaries)
 
 
 def describe_best(result, unit):

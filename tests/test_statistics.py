@@ -33,15 +33,21 @@ def test_sweep_heat_map_and_best_cell(run, tmp_path):
                "K_D=2:6:3", "--seeds", "3", "--json", out)
     assert proc.returncode == 0, proc.stderr
     data = json.loads(out.read_text())
-    mean = np.array(data["mean"], dtype=float)
-    assert mean.shape == (3, 3) and data["axes"]["K_P"] == [2.0, 5.0, 8.0]
+    assert len(data) == 9 and all(e["seeds"] == 3 for e in data)
+    assert {"question", "variant", "params", "metrics", "metrics_std"} <= set(data[0])
+    k_p = sorted({e["params"]["K_P"] for e in data})
+    k_d = sorted({e["params"]["K_D"] for e in data})
+    assert k_p == [2.0, 5.0, 8.0] and k_d == [2.0, 4.0, 6.0]
+    mean = np.array([[next(e["metrics"]["rmse"]["combined"] for e in data
+                           if e["params"]["K_P"] == p and e["params"]["K_D"] == d)
+                      for d in k_d] for p in k_p])
     # stiffer position gains track the spiral better (K_D = 4 column)
     assert mean[2, 1] < mean[1, 1] < mean[0, 1]
     i, j = np.unravel_index(np.argmin(mean), mean.shape)
     best = re.search(r"best cell: K_P = ([\d.]+), K_D = ([\d.]+): RMSE ([\d.]+) ± ", proc.stdout)
     assert best, proc.stdout
-    assert float(best.group(1)) == data["axes"]["K_P"][i]
-    assert float(best.group(2)) == data["axes"]["K_D"][j]
+    assert float(best.group(1)) == k_p[i]
+    assert float(best.group(2)) == k_d[j]
     assert abs(float(best.group(3)) - mean[i, j]) < 1e-3
     heat_maps = list((tmp_path / "figures").glob("*sweep_K_P_K_D_rmse.png"))
     assert len(heat_maps) == 1 and heat_maps[0].stat().st_size > 10_000
