@@ -1,9 +1,11 @@
 """Each question of the assignment as data: the runs it makes and how to run one.
 
 A :class:`Run` says which vehicle, controller, trajectory, settings and
-horizon; :func:`execute` simulates it and computes its metrics. A
-:class:`Question` lists its runs (all experiments of SPEC section 5) and
-builds a single run from command-line choices.
+horizon; :func:`execute` simulates it and computes its metrics, and
+:func:`execute_seeds` does so for several seeds as one batch. For each question,
+``all_runs_2d(q)`` / ``all_runs_3d(q)`` list every experiment of SPEC section 5
+in the assignment's order, and ``q2_2d`` ... ``q3_3d`` build the single run that
+the command-line variant options describe.
 """
 import math
 from dataclasses import dataclass, field

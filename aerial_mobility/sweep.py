@@ -97,7 +97,8 @@ def run_sweep(run, axes, n_seeds, seed, metric):
                                f"{k}_{v:g}" for k, v in cell_gains.items())))
         mean, std, n_ok = metrics.aggregate(copies)
         summaries.append(Summary(cell_run, mean or null_metrics(AXES[run.vehicle]), std,
-                                 n_seeds, n_seeds - n_ok))
+                                 n_seeds, n_seeds - n_ok,
+                                 None if n_ok else f"all {n_seeds} seeds diverged"))
     diverged = np.array([s.n_diverged for s in summaries]).reshape(shape)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)          # all-NaN cells
