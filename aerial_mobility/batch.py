@@ -171,7 +171,7 @@ def _reasons(diverged_step, dt):
 def batch_metrics(run, blog):
     """Per-copy metric dictionaries (``None`` for a copy that diverged)."""
     from . import metrics
-    from .experiments import AXES, null_metrics
+    from .experiments import AXES
     axes = AXES[run.vehicle]
     out = []
     for i in range(blog.p.shape[1]):

@@ -25,6 +25,22 @@ def lqr_hover_model(g):
     # END SOLUTION
 
 
+def lqr_gain(g, Q, R):
+    """``K`` of ``control.lqr`` on the hover model; ``ValueError`` if it does not stabilise."""
+    import control   # imported on first use: python-control takes ~1 s to import
+    A, B = lqr_hover_model(g)
+    try:
+        K, _, _ = control.lqr(A, B, Q, R)
+    except Exception as exc:  # python-control raises several types here
+        raise ValueError(f"Q_lqr/R_lqr give no stabilising LQR gain: {exc}") from None
+    K = np.asarray(K)
+    slowest = np.linalg.eigvals(A - B @ K).real.max()
+    if slowest > -1e-9:   # a state Q does not weigh is left unstabilised
+        raise ValueError("Q_lqr/R_lqr give no stabilising LQR gain: closed-loop eigenvalue "
+                         f"with real part {slowest:.3g} >= 0 (weigh every state in Q)")
+    return K
+
+
 class Quadrotor_2D:
     """Planar quadrotor: two rotors on an arm, forward-Euler simulation.
 
@@ -121,33 +137,17 @@ class Quadrotor_2D:
 
     def _set_weights(self, Q, R):
         """New weights and their gain; weights without a stabilising gain are refused."""
-        previous = self._Q_lqr, self._R_lqr, self._K_lqr
-        self._Q_lqr, self._R_lqr, self._K_lqr = Q, R, None
         try:
-            self.K_lqr
-        except ValueError:
-            self._Q_lqr, self._R_lqr, self._K_lqr = previous
-            raise
+            K = lqr_gain(self.g, Q, R)
         except NotImplementedError:   # student release before A-3: computed when needed
-            pass
+            K = None
+        self._Q_lqr, self._R_lqr, self._K_lqr = Q, R, K
 
     @property
     def K_lqr(self):
-        """LQR gain (2x6) for the current weights, from ``control.lqr``."""
+        """LQR gain (2x6) for the current weights, from ``control.lqr`` (computed once)."""
         if self._K_lqr is None:
-            import control   # imported on first use: python-control takes ~1 s to import
-            A, B = lqr_hover_model(self.g)
-            try:
-                K, _, _ = control.lqr(A, B, self._Q_lqr, self._R_lqr)
-            except Exception as exc:  # python-control raises several types here
-                raise ValueError(f"Q_lqr/R_lqr give no stabilising LQR gain: {exc}") from None
-            K = np.asarray(K)
-            slowest = np.linalg.eigvals(A - B @ K).real.max()
-            if slowest > -1e-9:   # a state Q does not weigh is left unstabilised
-                raise ValueError("Q_lqr/R_lqr give no stabilising LQR gain: closed-loop "
-                                 f"eigenvalue with real part {slowest:.3g} >= 0 (weigh every "
-                                 "state in Q)")
-            self._K_lqr = K
+            self._K_lqr = lqr_gain(self.g, self._Q_lqr, self._R_lqr)
         return self._K_lqr
 
     # ------------------------------------------------------------------ model

@@ -16,7 +16,6 @@ on normal exit, Ctrl-C and exceptions.
 """
 import contextlib
 import io
-import os
 import shutil
 import signal
 import subprocess

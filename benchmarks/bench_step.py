@@ -70,7 +70,7 @@ def main():
             ("2D", Quadrotor_2D(), Quadrotor2DBatch(n, seed=0), step2)):
         median, rate = interleaved(scalar, batch, step, steps, 50, repeats)
         rows.append((name, median, rate))
-    for name, median, rate in rows:
+    for name, median, _ in rows:
         print(f"scalar step, {name} cascaded_control + dynamics: median {median * 1e6:6.1f} us")
     for name, median, rate in rows:
         print(f"batch {name} cascaded, N = {n}: {rate / 1e6:5.2f} M vehicle-steps/s = "

@@ -37,7 +37,7 @@ def test_each_derivative_is_the_derivative_of_the_one_before(make):
     t = np.linspace(0.1, 1.9, 37)
     names = ["p", "v", "a", "j", "s"] if traj.update(0.0).j is not None else ["p", "v", "a"]
     for lower, higher in zip(names, names[1:]):
-        fd = _finite_difference(lambda x: getattr(traj.update(x), lower), t)
+        fd = _finite_difference(lambda x, name=lower: getattr(traj.update(x), name), t)
         np.testing.assert_allclose(fd, getattr(traj.update(t), higher), atol=1e-4,
                                    err_msg=f"d{lower}/dt")
 
