@@ -165,7 +165,7 @@ def test_one_diverged_run_does_not_stop_the_question(monkeypatch, capsys, tmp_pa
 rotor_forces = st.lists(st.floats(-0.5, 0.5, allow_nan=False), min_size=4, max_size=4)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=True)
 @given(st.lists(rotor_forces, min_size=1, max_size=40), st.integers(0, 2**32 - 1))
 @pytest.mark.B1
 def test_random_rotor_inputs_keep_the_quaternion_unit_and_u_clipped(inputs, seed):
@@ -179,7 +179,7 @@ def test_random_rotor_inputs_keep_the_quaternion_unit_and_u_clipped(inputs, seed
         np.testing.assert_array_equal(robot.u, np.clip(u, robot.umin, robot.umax))
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=True)
 @given(st.lists(st.floats(-1.0, 1.0, allow_nan=False), min_size=2, max_size=2))
 @pytest.mark.A1
 def test_planar_dynamics_stores_the_clipped_u(u):
@@ -202,7 +202,15 @@ def test_ctrl_c_during_a_run_ends_with_one_line(tmp_path):
                             env=dict(os.environ, PYTHONPATH=str(ROOT), MPLBACKEND="Agg"),
                             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    time.sleep(1.5)                                   # well inside the 60 001-step run
+    # interrupt once the run is under way: 0.8 s of CPU is past the imports (~0.3 s) and
+    # well before the end of the 60 001 steps (> 2 s)
+    ticks = os.sysconf("SC_CLK_TCK")
+    deadline = time.time() + 60
+    while time.time() < deadline and proc.poll() is None:
+        fields = open(f"/proc/{proc.pid}/stat").read().rsplit(")", 1)[1].split()
+        if (int(fields[11]) + int(fields[12])) / ticks > 0.8:      # utime + stime
+            break
+        time.sleep(0.05)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 130
