@@ -65,14 +65,16 @@ class RunLog:
 
 def check_state(robot):
     """Raise :class:`Diverged` naming the quantity when the state is unusable."""
-    if isinstance(robot, Quadrotor_2D):
-        values = {"p": robot.p, "v": robot.v, "theta": robot.theta, "omega": robot.omega}
-    else:
-        values = {"p": robot.p, "v": robot.v, "q": robot.q, "omega": robot.omega}
-    for name, value in values.items():
-        if not np.all(np.isfinite(value)):
-            raise Diverged(f"{name} is not finite")
-    if isinstance(robot, Quadrotor_2D):
+    planar = isinstance(robot, Quadrotor_2D)
+    values = (("p", robot.p), ("v", robot.v), ("theta" if planar else "q",
+                                                robot.theta if planar else robot.q),
+              ("omega", robot.omega))
+    # one sum per step is enough to see a NaN or inf (a Python sum of the components is
+    # the cheapest on these small arrays); the names are needed only then
+    if not math.isfinite(sum(sum(np.ravel(value).tolist()) for _, value in values)):
+        name = next(name for name, value in values if not np.all(np.isfinite(value)))
+        raise Diverged(f"{name} is not finite")
+    if planar:
         if abs(robot.theta) > math.pi / 2:
             raise Diverged(f"flipped over: |theta| = {abs(robot.theta):.3g} rad > pi/2")
     elif robot.R[2, 2] < 0:
