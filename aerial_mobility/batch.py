@@ -17,10 +17,9 @@ except ImportError:           # the student release: no vectorised control laws
 class BatchLog:
     """Samples of a batch run: ``p[k, i]`` is copy i before step k (like ``RunLog``)."""
 
-    def __init__(self, t, ref, p, u, u_cmd, diverged_step, diverged_reason):
+    def __init__(self, t, ref, p, u, u_cmd, diverged_step):
         self.t, self.ref, self.p, self.u, self.u_cmd = t, ref, p, u, u_cmd
         self.diverged_step = diverged_step          # (N,) step of divergence, -1 if none
-        self.diverged_reason = diverged_reason      # (N,) text or None
 
 
 class ScalarLoop:
@@ -94,17 +93,7 @@ def _loop(run, loop, steps):
     return p, u, u_cmd, diverged_step
 
 
-def _control(batch, controller, ref, k):
-    if controller == "lqr":
-        return batch.linear_control(ref.p[k])
-    if isinstance(batch, vectorized.Quadrotor2DBatch):
-        return batch.cascaded_control(ref.p[k], ref.v[k], ref.a[k], ref.omega_d[k], ref.tau_d[k])
-    if controller == "cascaded":
-        return batch.cascaded_control(ref.p[k], ref.v[k], ref.a[k], ref.yaw[k])
-    return batch.adaptive_control(ref.p[k], ref.v[k], ref.a[k], ref.yaw[k])
-
-
-def simulate_batch(run, n, seed=None, noise=None, gains=None, log=True, batch=None):
+def simulate_batch(run, n, seed=None, noise=None, gains=None, batch=None):
     """Simulate ``n`` copies of ``run`` together (the batch counterpart of ``execute``).
 
     Parameters
@@ -118,54 +107,36 @@ def simulate_batch(run, n, seed=None, noise=None, gains=None, log=True, batch=No
         Injected noise (used by the agreement test).
     gains : dict of name -> (N,) array, optional
         Per-copy gains (gain sweeps).
-    log : bool
-        Keep positions and inputs (needed for metrics; off for pure benchmarks).
+    batch : a batch from :func:`make_batch`, optional (instead of the four above)
 
     Returns
     -------
     BatchLog
     """
     from .experiments import DISTURBANCES
+    from .simulation import CONTROLLERS, sample_reference
     batch = batch or make_batch(run, n, seed, noise, gains)
     n = batch.n
     steps = int(run.total_time / batch.dt + 1)
     t = np.arange(steps) * batch.dt
-    ref = run.trajectory.update(t)
+    ref, d = sample_reference(run.trajectory, DISTURBANCES[run.disturbance], t)
     if isinstance(batch, ScalarLoop):
-        p, u, u_cmd, diverged_step = _loop(run, batch, steps)
-        return BatchLog(t, ref, p, u, u_cmd, diverged_step, _reasons(diverged_step, batch.dt))
-    planar = isinstance(batch, vectorized.Quadrotor2DBatch)
-    if planar:
-        ref.omega_d = np.broadcast_to(ref.omega_d, t.shape)
-        ref.tau_d = np.broadcast_to(ref.tau_d, t.shape)
-    else:
-        ref.yaw = np.broadcast_to(ref.yaw, t.shape)
-    disturbance = DISTURBANCES[run.disturbance]
-    d = None if disturbance is None else np.broadcast_to(disturbance(t), (steps, 3))
-    dim, n_u = (2, 2) if planar else (3, 4)
-    p = np.empty((steps, n, dim)) if log else None
-    u = np.empty((steps, n, n_u)) if log else None
-    u_cmd = np.empty((steps, n, n_u)) if log else None
+        return BatchLog(t, ref, *_loop(run, batch, steps))
+    control = CONTROLLERS[run.vehicle, run.controller]   # the scalar dispatch serves both
+    dim, n_u = (2, 2) if run.vehicle == "2d" else (3, 4)
+    p, u, u_cmd = np.empty((steps, n, dim)), np.empty((steps, n, n_u)), np.empty((steps, n, n_u))
     diverged_step = np.full(n, -1)
     with np.errstate(all="ignore"):                 # diverged copies may produce NaN
         for k in range(steps):
-            if log:
-                p[k] = batch.p
+            p[k] = batch.p
             if d is not None:
                 batch.d = np.broadcast_to(d[k], (n, 3))
-            command = _control(batch, run.controller, ref, k)
-            batch.dynamics(command)
-            if log:
-                u_cmd[k], u[k] = command, batch.u
+            u_cmd[k] = control(batch, ref, k)
+            batch.dynamics(u_cmd[k])
+            u[k] = batch.u
             newly = batch.diverged() & (diverged_step < 0)
-            if newly.any():
-                diverged_step[newly] = k + 1
-    return BatchLog(t, ref, p, u, u_cmd, diverged_step, _reasons(diverged_step, batch.dt))
-
-
-def _reasons(diverged_step, dt):
-    return np.array([None if s < 0 else f"diverged at step {s} (t = {s * dt:.2f} s)"
-                     for s in diverged_step], dtype=object)
+            diverged_step[newly] = k + 1
+    return BatchLog(t, ref, p, u, u_cmd, diverged_step)
 
 
 def batch_metrics(run, blog):

@@ -109,14 +109,17 @@ def execute_seeds(run, n_seeds, seed=DEFAULT_SEED, noise=True):
     batch = make_batch(run, n_seeds, seed)
     if not noise:
         batch.sigma_t = batch.sigma_r = 0.0
-    blog = simulate_batch(run, n_seeds, batch=batch)
-    per_copy = batch_metrics(run, blog)
+    return summarize_copies(run, batch_metrics(run, simulate_batch(run, n_seeds, batch=batch)))
+
+
+def summarize_copies(run, per_copy):
+    """The :class:`Summary` of several copies' metrics (``None`` for a diverged copy)."""
     mean, std, n_ok = metrics.aggregate(per_copy)
-    n_div = n_seeds - n_ok
-    diverged = None
+    n = len(per_copy)
     if n_ok == 0:
-        mean, diverged = null_metrics(AXES[run.vehicle]), f"all {n_seeds} seeds diverged"
-    return Summary(run, mean, std, n_seeds, n_div, diverged)
+        return Summary(run, null_metrics(AXES[run.vehicle]), None, n, n,
+                       f"all {n} seeds diverged")
+    return Summary(run, mean, std, n, n - n_ok)
 
 
 def make_robot(run, seed, noise=True):

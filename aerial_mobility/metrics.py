@@ -123,17 +123,11 @@ def aggregate(runs):
         values = [v for v in values if v is not None]
         return float(fn(values)) if values else None
 
-    def walk(fn, getter):
-        template = finished[0] if finished else None
-        if template is None:
+    def over_runs(fn):
+        if not finished:
             return None
-        out = {}
-        for key, value in template.items():
-            if isinstance(value, dict):
-                out[key] = {k: reduce([getter(m)[key][k] for m in finished], fn) for k in value}
-            else:
-                out[key] = reduce([getter(m)[key] for m in finished], fn)
-        return out
+        return {key: ({axis: reduce([m[key][axis] for m in finished], fn) for axis in value}
+                      if isinstance(value, dict) else reduce([m[key] for m in finished], fn))
+                for key, value in finished[0].items()}
 
-    identity = lambda m: m
-    return walk(np.mean, identity), walk(np.std, identity), len(finished)
+    return over_runs(np.mean), over_runs(np.std), len(finished)

@@ -81,6 +81,16 @@ def check_state(robot):
         raise Diverged(f"flipped over: body z points down (R[2,2] = {robot.R[2, 2]:.3g})")
 
 
+def sample_reference(trajectory, disturbance, t):
+    """The reference on the whole time grid ``t`` (every field with a leading time axis,
+    feed-forward and yaw included) and the disturbance samples ``(N, 3)`` or None."""
+    ref = trajectory.update(t)
+    for name in ("omega_d", "tau_d", "yaw"):
+        setattr(ref, name, np.broadcast_to(getattr(ref, name), t.shape))
+    d = None if disturbance is None else np.broadcast_to(disturbance(t), t.shape + (3,))
+    return ref, d
+
+
 def simulate(robot, control, trajectory, total_time, disturbance=None):
     """Run ``total_step = int(total_time/dt + 1)`` steps from the robot's current state.
 
@@ -100,14 +110,8 @@ def simulate(robot, control, trajectory, total_time, disturbance=None):
     """
     n = int(total_time / robot.dt + 1)
     t = robot.t + np.arange(n) * robot.dt
-    ref = trajectory.update(t)
     planar = isinstance(robot, Quadrotor_2D)
-    if planar:
-        ref.omega_d = np.broadcast_to(ref.omega_d, t.shape)
-        ref.tau_d = np.broadcast_to(ref.tau_d, t.shape)
-    else:
-        ref.yaw = np.broadcast_to(ref.yaw, t.shape)
-    d = None if disturbance is None else np.broadcast_to(disturbance(t), (n, 3))
+    ref, d = sample_reference(trajectory, disturbance, t)
 
     dim, n_u = (2, 2) if planar else (3, 4)
     p, v = np.empty((n, dim)), np.empty((n, dim))

@@ -12,7 +12,6 @@ import numpy as np
 from .batch import batch_metrics, make_batch, simulate_batch
 
 MAX_COPIES = 20000
-METRICS = ("rmse", "rise_time", "overshoot")
 
 
 @dataclass
@@ -74,8 +73,7 @@ class SweepResult:
 
 def run_sweep(run, axes, n_seeds, seed, metric):
     """Simulate the grid of ``axes`` x ``n_seeds`` copies of ``run`` as one batch."""
-    from . import metrics
-    from .experiments import AXES, GAIN_NAMES, Summary, null_metrics, slug
+    from .experiments import GAIN_NAMES, slug, summarize_copies
     shape = tuple(len(a.values) for a in axes)
     grids = np.meshgrid(*[a.values for a in axes], indexing="ij")
     gains = {a.name: np.repeat(g.ravel(), n_seeds) for a, g in zip(axes, grids)}
@@ -95,10 +93,7 @@ def run_sweep(run, axes, n_seeds, seed, metric):
         cell_run = replace(run, params=params,
                            variant=slug(run.variant + "_" + "_".join(
                                f"{k}_{v:g}" for k, v in cell_gains.items())))
-        mean, std, n_ok = metrics.aggregate(copies)
-        summaries.append(Summary(cell_run, mean or null_metrics(AXES[run.vehicle]), std,
-                                 n_seeds, n_seeds - n_ok,
-                                 None if n_ok else f"all {n_seeds} seeds diverged"))
+        summaries.append(summarize_copies(cell_run, copies))
     diverged = np.array([s.n_diverged for s in summaries]).reshape(shape)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)          # all-NaN cells
