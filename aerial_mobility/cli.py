@@ -440,7 +440,10 @@ def _run(vehicle, args):
     runs = build_runs(vehicle, args)
     if args.sweep:
         return _sweep(vehicle, args, runs[0], noise)
-    results = [ex.execute(run, seed=args.seed, noise=noise) for run in runs]
+    # the single runs (seed --seed) feed the figures and the animation; with --seeds the
+    # table comes from the batch, so they are made only when something draws them
+    needed = not args.seeds or not args.no_plot or not args.no_vis
+    results = [ex.execute(run, seed=args.seed, noise=noise) for run in runs] if needed else []
     summaries = ([ex.execute_seeds(run, args.seeds, args.seed, noise) for run in runs]
                  if args.seeds else [ex.summarize(r) for r in results])
     for s in summaries:
