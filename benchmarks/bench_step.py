@@ -14,7 +14,7 @@ import time
 import numpy as np
 
 from aerial_mobility import Quadrotor, Quadrotor_2D
-from aerial_mobility.vectorized import Quadrotor2DBatch, QuadrotorBatch
+from aerial_mobility.instructor.vectorized import Quadrotor2DBatch, QuadrotorBatch
 
 
 def scalar_step_median(robot, step, n_steps):

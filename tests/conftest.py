@@ -63,7 +63,7 @@ _RESULTS = pytest.StashKey[dict]()
 
 
 def pytest_sessionfinish(session):
-    """With AM_GRADE_RESULTS set (by `python -m aerial_mobility.grade`), write the outcomes."""
+    """With AM_GRADE_RESULTS set (by `python -m aerial_mobility.instructor.grade`), write the outcomes."""
     path = os.environ.get("AM_GRADE_RESULTS")
     if not path:
         return

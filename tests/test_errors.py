@@ -6,7 +6,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from aerial_mobility import Quadrotor, Quadrotor_2D, cli
+from aerial_mobility import Quadrotor, Quadrotor_2D
+from aerial_mobility.course import cli
 
 # (script, arguments, text the one-line message must contain)
 BAD_INVOCATIONS = [
@@ -131,7 +132,7 @@ def test_runaway_attitude_gains_stop_the_run_cleanly(run):
 
 @pytest.mark.B1
 def test_non_finite_state_names_step_time_and_quantity():
-    from aerial_mobility.simulation import simulate
+    from aerial_mobility.course.simulation import simulate
     from aerial_mobility.trajectories import Setpoint
     robot = Quadrotor(seed=0)
 
@@ -145,7 +146,7 @@ def test_non_finite_state_names_step_time_and_quantity():
 
 @pytest.mark.A2
 def test_one_diverged_run_does_not_stop_the_question(monkeypatch, capsys, tmp_path):
-    from aerial_mobility import experiments as ex
+    from aerial_mobility.course import experiments as ex
     monkeypatch.chdir(tmp_path)
     original = ex.all_runs_2d
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from aerial_mobility import Quadrotor
-from aerial_mobility import experiments as ex
+from aerial_mobility.course import experiments as ex
 
 ZERO = np.zeros(3)
 

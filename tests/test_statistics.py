@@ -5,7 +5,7 @@ import re
 import numpy as np
 import pytest
 
-from aerial_mobility import experiments as ex
+from aerial_mobility.course import experiments as ex
 
 
 @pytest.mark.A2
@@ -62,9 +62,9 @@ def test_setpoint_sweep_compares_rise_time(run, tmp_path):
 
 @pytest.mark.B3
 def test_without_the_vectorised_module_the_batch_loops_over_scalar_seeds(monkeypatch):
-    """The student release has no aerial_mobility.vectorized: --seeds and --sweep still work."""
-    from aerial_mobility import batch as batch_module
-    from aerial_mobility.batch import simulate_batch
+    """The student release has no aerial_mobility.instructor.vectorized: --seeds and --sweep still work."""
+    from aerial_mobility.course import batch as batch_module
+    from aerial_mobility.course.batch import simulate_batch
     monkeypatch.setattr(batch_module, "vectorized", None)
     run = ex.q3_3d("setpoint", "l1", "time", total_time=2.0)
     summary = ex.execute_seeds(run, 3, seed=5)

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from aerial_mobility import experiments as ex
+from aerial_mobility.course import experiments as ex
 from aerial_mobility.trajectories import (Figure8, NaiveLine, RestToRest, Setpoint, Spiral,
                                           flatness_2d)
 

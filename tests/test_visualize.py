@@ -14,9 +14,9 @@ import umsgpack
 import numpy as np
 import pytest
 
-from aerial_mobility import cli
-from aerial_mobility import experiments as ex
-from aerial_mobility import visualize as vz
+from aerial_mobility.course import cli
+from aerial_mobility.course import experiments as ex
+from aerial_mobility.course import visualize as vz
 
 from conftest import ROOT
 

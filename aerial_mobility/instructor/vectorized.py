@@ -12,14 +12,14 @@ noise is not the scalar seeds' noise (statistically the same); pass
 ``noise=`` to inject a given sequence instead.
 
 This module is the instructor's fast path and is left out of the student
-release (it contains every control law); there :mod:`aerial_mobility.batch`
+release (it contains every control law); there :mod:`aerial_mobility.course.batch`
 falls back to looping over the student's own scalar vehicles.
 """
 import numpy as np
 
-from .math_utils import R_to_euler_rpy, cross, quat_integrate, quat_to_R
-from .quadrotor import Quadrotor
-from .quadrotor_2d import Quadrotor_2D
+from ..math_utils import R_to_euler_rpy, cross, quat_integrate, quat_to_R
+from ..quadrotor import Quadrotor
+from ..quadrotor_2d import Quadrotor_2D
 
 GAINS = ("K_P", "K_D", "K_Ptau", "K_Dtau")
 

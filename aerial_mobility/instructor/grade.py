@@ -1,6 +1,6 @@
 """Grade a (student) project: run its tagged tests and score each problem.
 
-    python -m aerial_mobility.grade [PROJECT_DIR] [--json PATH]
+    python -m aerial_mobility.instructor.grade [PROJECT_DIR] [--json PATH]
 
 Runs ``pytest -m "A1 or ... or B3"`` inside PROJECT_DIR (default: the current
 directory) with that project's own package first on the path -- nothing outside
@@ -76,7 +76,7 @@ def format_rows(rows):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m aerial_mobility.grade",
+    parser = argparse.ArgumentParser(prog="python -m aerial_mobility.instructor.grade",
                                      description=__doc__.strip().splitlines()[0])
     parser.add_argument("project", nargs="?", default=".", help="project directory (default .)")
     parser.add_argument("--json", metavar="PATH", help="also write the scores as JSON")

@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .math_utils import R_to_euler_rpy, quat_to_R
-from .quadrotor_2d import Quadrotor_2D
+from ..math_utils import R_to_euler_rpy, quat_to_R
+from ..quadrotor_2d import Quadrotor_2D
 
 
 # --------------------------------------------------------------- controllers

@@ -1,6 +1,6 @@
 """Write the student release: the same project with every solution block replaced by a stub.
 
-    python -m aerial_mobility.release OUTDIR [--force]
+    python -m aerial_mobility.instructor.release OUTDIR [--force]
 
 Solution code is marked in the source with ``# BEGIN SOLUTION`` / ``# END SOLUTION``
 (nbgrader's convention). Each block must sit in a function whose docstring names
@@ -22,13 +22,11 @@ from pathlib import Path
 
 BEGIN, END = "# BEGIN SOLUTION", "# END SOLUTION"
 PROBLEM = re.compile(r"Problem ([AB]-\d)(?: \(([^)]+)\))?")
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 INCLUDE = ("aerial_mobility", "tests", "2d.py", "quadrotor.py", "pyproject.toml")
-INSTRUCTOR_ONLY = {
-    "aerial_mobility/vectorized.py", "aerial_mobility/release.py",
-    "tests/test_batch.py", "tests/test_report.py", "tests/test_release.py",
-}
+#: Directories named so hold instructor-only code and tests; the release leaves them out.
+INSTRUCTOR_DIR = "instructor"
 
 
 class MarkerError(ValueError):
@@ -128,7 +126,7 @@ def project_files(root=ROOT):
         candidates = [path] if path.is_file() else sorted(path.rglob("*"))
         for f in candidates:
             rel = f.relative_to(root).as_posix()
-            if f.is_file() and "__pycache__" not in rel and rel not in INSTRUCTOR_ONLY \
+            if f.is_file() and "__pycache__" not in rel and INSTRUCTOR_DIR not in rel.split("/") \
                     and not rel.endswith((".pyc", ".egg-info")) and ".egg-info/" not in rel:
                 files.append(rel)
     return files
@@ -168,8 +166,7 @@ yet stops with one line naming the problem, the function and the file:line to ed
 
 - one problem: `pytest -m A2` (markers A1 ... A5, B1 ... B3); an unfinished problem's tests
   report "Problem A-2 not implemented yet".
-- everything, with points: `python -m aerial_mobility.grade` prints the score per problem
-  (A-1 to A-5: 10 points each; B-1 15, B-2 20, B-3 15) for the automatically checkable part.
+- everything: `pytest` (the points per problem: A-1 to A-5: 10 each; B-1 15, B-2 20, B-3 15).
 - the tests without a marker check the tools around your code (metrics, maths, command line);
   they pass from the start.
 
@@ -239,7 +236,7 @@ def _by_file(blocks):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m aerial_mobility.release",
+    parser = argparse.ArgumentParser(prog="python -m aerial_mobility.instructor.release",
                                      description=__doc__.strip().splitlines()[0])
     parser.add_argument("outdir", help="directory to write the student project to")
     parser.add_argument("--force", action="store_true", help="overwrite a non-empty OUTDIR")

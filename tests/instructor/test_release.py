@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from aerial_mobility import grade, release
+from aerial_mobility.instructor import grade, release
 
 from conftest import ROOT
 
@@ -56,10 +56,10 @@ def test_release_has_no_solution_line_and_imports(student):
               if any(c.isalnum() for c in line) and not line.strip().startswith("#")
               and line.strip() in release_lines]
     assert leaked == []
-    assert not (out / "aerial_mobility" / "vectorized.py").exists()
-    assert not (out / "tests" / "test_release.py").exists()
-    code = ("from aerial_mobility import Quadrotor_2D, Quadrotor; import aerial_mobility.cli, "
-            "aerial_mobility.report, aerial_mobility.grade; Quadrotor_2D(); Quadrotor()")
+    assert not (out / "aerial_mobility" / "instructor").exists()
+    assert not (out / "tests" / "instructor").exists()
+    code = ("from aerial_mobility import Quadrotor_2D, Quadrotor; import aerial_mobility.course.cli, "
+            "aerial_mobility.course.report; Quadrotor_2D(); Quadrotor()")
     proc = subprocess.run([sys.executable, "-c", code], cwd=out, capture_output=True, text=True,
                           env=dict(os.environ, PYTHONPATH=str(out)))
     assert proc.returncode == 0, proc.stderr
@@ -121,7 +121,7 @@ def test_grades_zero_on_the_release_full_on_the_solution_and_after_the_round_tri
 def test_grade_command_prints_the_table_and_json(student, tmp_path):
     out, _ = student
     report = tmp_path / "grade.json"
-    proc = subprocess.run([sys.executable, "-m", "aerial_mobility.grade", str(out), "--json",
+    proc = subprocess.run([sys.executable, "-m", "aerial_mobility.instructor.grade", str(out), "--json",
                            str(report)], capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr
     assert "B-2" in proc.stdout and "0.0 / 100" in proc.stdout
@@ -134,7 +134,7 @@ def test_release_refuses_a_non_empty_outdir_and_unbalanced_markers(tmp_path):
     busy = tmp_path / "busy"
     busy.mkdir()
     (busy / "keep.txt").write_text("x")
-    proc = subprocess.run([sys.executable, "-m", "aerial_mobility.release", str(busy)],
+    proc = subprocess.run([sys.executable, "-m", "aerial_mobility.instructor.release", str(busy)],
                           capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode == 2 and "--force" in proc.stderr
     assert (busy / "keep.txt").exists()

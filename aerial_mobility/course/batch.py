@@ -1,6 +1,6 @@
 """Batch runs of an experiment: N copies (seeds, gain-grid cells) at once.
 
-With :mod:`aerial_mobility.vectorized` present (the instructor's tree) the
+With :mod:`aerial_mobility.instructor.vectorized` present (the instructor's tree) the
 copies are stepped together in numpy arrays; without it (the student
 release) they are run one after the other on the scalar vehicles, with seeds
 ``seed, seed + 1, ...`` -- slower, same interface, and then the numbers are
@@ -9,7 +9,7 @@ exactly those of the single runs with those seeds.
 import numpy as np
 
 try:
-    from . import vectorized
+    from ..instructor import vectorized
 except ImportError:           # the student release: no vectorised control laws
     vectorized = None
 
@@ -48,11 +48,11 @@ class ScalarLoop:
 
 
 def make_batch(run, n, seed=None, noise=None, gains=None):
-    """The batch vehicle of an :class:`~aerial_mobility.experiments.Run`: ``n`` copies with
+    """The batch vehicle of an :class:`~aerial_mobility.course.experiments.Run`: ``n`` copies with
     the run's settings, optionally overriding gains with (N,) arrays."""
     if vectorized is None:
         if noise is not None:
-            raise ValueError("injected noise needs aerial_mobility.vectorized")
+            raise ValueError("injected noise needs aerial_mobility.instructor.vectorized")
         return ScalarLoop(run, n, seed, gains)
     if run.vehicle == "2d":
         batch = vectorized.Quadrotor2DBatch(n, seed, noise)
@@ -141,7 +141,7 @@ def simulate_batch(run, n, seed=None, noise=None, gains=None, batch=None):
 
 def batch_metrics(run, blog):
     """Per-copy metric dictionaries (``None`` for a copy that diverged)."""
-    from . import metrics
+    from .. import metrics
     from .experiments import AXES
     axes = AXES[run.vehicle]
     out = []

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .math_utils import quat_to_R
+from ..math_utils import quat_to_R
 from .plotting import FIGURE_DIR
 
 VEHICLE_SCALE = 5.0

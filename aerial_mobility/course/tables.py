@@ -18,7 +18,7 @@ def _cell(mean, std=None, fmt="{:.3g}", scale=1.0):
 
 
 def table(summaries, vehicle):
-    """``(header, rows)`` for a list of :class:`~aerial_mobility.experiments.Summary`."""
+    """``(header, rows)`` for a list of :class:`~aerial_mobility.course.experiments.Summary`."""
     axes = AXES[vehicle]
     keys = []
     for s in summaries:

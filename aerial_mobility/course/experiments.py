@@ -12,11 +12,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import metrics
-from .quadrotor import Quadrotor
-from .quadrotor_2d import Quadrotor_2D
+from .. import metrics
+from ..quadrotor import Quadrotor
+from ..quadrotor_2d import Quadrotor_2D
 from .simulation import CONTROLLERS, simulate
-from .trajectories import (Figure8, FlatFeedforward, NaiveLine, RestToRest, Setpoint, Spiral,
+from ..trajectories import (Figure8, FlatFeedforward, NaiveLine, RestToRest, Setpoint, Spiral,
                            WithoutTerms, YawRamp)
 
 DEFAULT_SEED = 0

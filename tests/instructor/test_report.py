@@ -1,8 +1,8 @@
 """The report of the whole assignment (instructor tree; needs every problem solved)."""
 import re
 
-from aerial_mobility import experiments as ex
-from aerial_mobility import report
+from aerial_mobility.course import experiments as ex
+from aerial_mobility.course import report
 
 
 def test_report_has_every_question_in_order(tmp_path):

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from . import experiments as ex
-from . import validation
+from .. import validation
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
@@ -331,7 +331,7 @@ def args_get(args, name):
 
 
 def _check_lqr(args):
-    from .quadrotor_2d import Quadrotor_2D
+    from ..quadrotor_2d import Quadrotor_2D
     for name, value in (("Q", args.Q), ("R", args.R)):
         for v in value or ():
             if v < 0 or (name == "R" and v == 0):
@@ -385,7 +385,7 @@ def build_runs(vehicle, args):
 # ---------------------------------------------------------------- output
 def model_printout(vehicle, out=None):
     """Question 1: the state after steps 0, 10 and 20 of a constant input, noise off."""
-    from . import Quadrotor, Quadrotor_2D
+    from .. import Quadrotor, Quadrotor_2D
     out = out or sys.stdout
     if vehicle == "2d":
         robot = Quadrotor_2D()
@@ -423,7 +423,7 @@ def stub_message(exc):
     """'Problem A-2: complete Quadrotor_2D.cascaded_control (aerial_mobility/...py:153)'."""
     frame = traceback.extract_tb(exc.__traceback__)[-1]
     path = Path(frame.filename).resolve()
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     where = path.relative_to(root) if path.is_relative_to(root) else path
     return f"{exc} ({where}:{frame.lineno})"
 

@@ -4,9 +4,9 @@ import math
 import numpy as np
 import pytest
 
-from aerial_mobility import experiments as ex
-from aerial_mobility.batch import batch_metrics, make_batch, simulate_batch
-from aerial_mobility.simulation import CONTROLLERS, simulate
+from aerial_mobility.course import experiments as ex
+from aerial_mobility.course.batch import batch_metrics, make_batch, simulate_batch
+from aerial_mobility.course.simulation import CONTROLLERS, simulate
 
 N = 64
 STEPS = 250

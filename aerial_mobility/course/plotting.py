@@ -44,7 +44,7 @@ def _axis_lines(ax, t, values, names, desired=None, ylabel=""):
 
 
 def plot_run(result, directory=FIGURE_DIR):
-    """Draw the panels of one :class:`~aerial_mobility.experiments.Result`; return the PNG path."""
+    """Draw the panels of one :class:`~aerial_mobility.course.experiments.Result`; return the PNG path."""
     plt = _pyplot()
     import numpy as np
     run, log = result.run, result.log
