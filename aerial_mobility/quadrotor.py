@@ -177,8 +177,9 @@ class Quadrotor:
         """Problem B-2: cascaded controller on SO(3).
 
         Hint: desired acceleration ``f_d`` from the position loop; thrust is its
-        projection on the body z axis; the desired attitude tilts e3 onto
-        ``f_d/|f_d|`` (then yaws by ``yaw_d``); the attitude error
+        projection on the body z axis; the desired attitude is ``R_d = R_AE R_EB``:
+        ``R_AE`` yaws by ``yaw_d``, ``R_EB`` tilts e3 onto ``z_d = f_d/|f_d|`` seen in
+        the yawed frame E (``z_d^E = R_AE^T z_d``), so that ``R_d e3 = z_d``; the attitude error
         ``vee(R_e - R_e^T)`` with ``R_e = R_d^T R`` drives the torque.
 
         Returns
@@ -191,16 +192,17 @@ class Quadrotor:
                - self.K_P * (self.p - p_d) - self.K_D * (self.v - v_d))   # desired accel.
         T = self.m * (self.R[:, 2] @ f_d)                                 # thrust on body z
 
-        z_d = f_d / norm(f_d)
-        n = cross(E3, z_d)                                              # tilt axis
+        z_d = f_d / norm(f_d)                                           # desired thrust axis
+        R_AE = rot_z(yaw_d)                                             # yaw: world A <- frame E
+        z_d_E = R_AE.T @ z_d                                            # z_d in the yawed frame E
+        n = cross(E3, z_d_E)                                            # tilt axis (frame E)
         n_norm = norm(n)
         if n_norm > 1e-12:
             rho = math.asin(min(n_norm, 1.0))
-            R_EB = axis_angle_to_R(n / n_norm, rho)
+            R_EB = axis_angle_to_R(n / n_norm, rho)                     # tilt e3 onto z_d_E
         else:                                    # f_d along e3: no tilt, no division by 0
             R_EB = np.eye(3)
-        R_AE = rot_z(yaw_d)
-        R_d = R_AE @ R_EB
+        R_d = R_AE @ R_EB                                               # R_d e3 = z_d
 
         R_e = R_d.T @ self.R
         omega_d = alpha_d = ZERO3                                          # no rate feed-forward

@@ -4,7 +4,7 @@ import json
 import pytest
 
 EXPECTED_RUNS = {("2d.py", 2): 4, ("2d.py", 3): 8, ("2d.py", 4): 3, ("2d.py", 5): 6,
-                 ("quadrotor.py", 2): 5, ("quadrotor.py", 3): 10}
+                 ("quadrotor.py", 2): 6, ("quadrotor.py", 3): 10}
 
 
 def check_json(path, script, question, n_runs):

@@ -126,3 +126,26 @@ def test_adaptive_parameters_are_checked():
         r.adaptive = "pid"
     with pytest.raises(ValueError, match="non-negative"):
         r.K_I = -2
+
+
+@pytest.mark.B2
+@pytest.mark.parametrize("seed", range(6))
+def test_desired_attitude_puts_the_thrust_axis_on_f_d_whatever_the_yaw(seed):
+    """SPEC section 3: R_d e3 = z_d. At an attitude whose body z is already z_d, the
+    attitude error is a pure yaw error, so the roll and pitch torques vanish."""
+    from scipy.spatial.transform import Rotation
+    rng = np.random.default_rng(seed)
+    r = quiet(Quadrotor())
+    p_d = rng.uniform(-1.0, 1.0, 3)                 # f_d = g e3 + K_P p_d: tilted
+    yaw_d = rng.uniform(-3.0, 3.0)
+    f_d = np.array([0.0, 0.0, r.g]) + r.K_P * p_d
+    z_d = f_d / np.linalg.norm(f_d)
+    tilt = Rotation.align_vectors([z_d], [[0.0, 0.0, 1.0]])[0]       # some R with R e3 = z_d
+    R = (tilt * Rotation.from_euler("z", rng.uniform(-3.0, 3.0))).as_matrix()
+    np.testing.assert_allclose(R[:, 2], z_d, atol=1e-12)
+    r.R = R
+    r.q = Rotation.from_matrix(R).as_quat(scalar_first=True)
+    u = r.cascaded_control(p_d, ZERO, ZERO, yaw_d)
+    tau = r.B[1:3] @ u
+    np.testing.assert_allclose(tau, 0.0, atol=1e-12)
+    assert abs(r.B[3] @ u) > 1e-7                   # the yaw error still acts (about z)

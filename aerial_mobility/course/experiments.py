@@ -286,7 +286,8 @@ def all_runs_3d(question):
     """Every experiment of one 3D question (SPEC section 5), in the assignment's order."""
     if question == 2:
         return ([q2_3d("setpoint", yaw, name=f"setpoint_yaw_{yaw}") for yaw in ("zero", "ramp")]
-                + [q2_3d("spiral", "zero", GAINS_3D[g], name=f"spiral_{g}") for g in GAINS_3D])
+                + [q2_3d("spiral", "zero", GAINS_3D[g], name=f"spiral_{g}") for g in GAINS_3D]
+                + [q2_3d("spiral", "ramp", name="spiral_yaw_ramp")])
     if question == 3:
         return ([q3_3d(task, "integral", "constant", ki, name=f"{task}_constant_ki_{ki:g}")
                  for task in ("setpoint", "spiral") for ki in KI_VALUES]

@@ -40,18 +40,21 @@ def _norm(a):
 
 
 def _desired_attitude(z_d, yaw):
-    """``R_d = rot_z(yaw) @ R_EB`` of the cascaded law, for a batch, without trigonometry.
+    """``R_d = R_AE R_EB`` of the cascaded law (``Quadrotor.cascaded_control``), for a batch.
 
-    ``R_EB`` is the rotation about ``n = e3 x z_d`` by ``rho = asin|n|``. With
+    ``R_AE = rot_z(yaw)``; ``R_EB`` is the rotation about ``n = e3 x z_d^E`` by
+    ``rho = asin|n|`` with ``z_d^E = R_AE^T z_d`` (the tilt seen in the yawed frame). With
     ``sin(rho) K = hat(n)`` and ``(1 - cos rho) K^2 = hat(n)^2 / (1 + cos rho)``
     Rodrigues' formula becomes ``I + hat(n) + hat(n)^2 / (1 + c)``,
     ``c = cos(asin|n|) = sqrt(1 - |n|^2)``; it is the identity when ``|n| = 0``
     (no division by zero). Returns ``R_d`` (N, 3, 3).
     """
-    zx, zy = z_d[:, 0], z_d[:, 1]
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    # z_d in the yawed frame E: z_d^E = R_AE^T z_d (the tilt is computed there)
+    zx = cy * z_d[:, 0] + sy * z_d[:, 1]
+    zy = -sy * z_d[:, 0] + cy * z_d[:, 1]
     c = np.sqrt(np.maximum(0.0, 1.0 - (zx * zx + zy * zy)))
     h = 1.0 / (1.0 + c)
-    cy, sy = np.cos(yaw), np.sin(yaw)
     # rows of R_EB
     r0 = (1.0 - h * zx * zx, -h * zx * zy, zx)
     r1 = (-h * zx * zy, 1.0 - h * zy * zy, zy)
@@ -59,7 +62,7 @@ def _desired_attitude(z_d, yaw):
     for j in range(3):                        # R_AE = rot_z(yaw) mixes the first two rows
         R_d[:, 0, j] = cy * r0[j] - sy * r1[j]
         R_d[:, 1, j] = sy * r0[j] + cy * r1[j]
-    R_d[:, 2, 0], R_d[:, 2, 1], R_d[:, 2, 2] = -zx, -zy, c
+    R_d[:, 2, 0], R_d[:, 2, 1], R_d[:, 2, 2] = -zx, -zy, c      # R_AE leaves row 2 alone
     return R_d
 
 
