@@ -6,6 +6,11 @@ One scene for both vehicles. The quadrotor is drawn from meshcat primitives
 The planar vehicle is the same model seen from the side: its (x, y) plane is
 drawn as the world x-z plane with the camera looking along +y.
 
+The camera frames the whole question: every run's flown and desired path and a
+grid just larger than them (:func:`set_camera`), seen in a three-quarter view
+(3D) or face-on (2D), so that the vehicle is in the picture at every time, in
+the live viewer, the ``--html`` export and the ``--snapshots``.
+
 Each run of a question gets its own scene path ``/runs/<variant>`` (vehicle,
 desired trajectory as a grey line, actual path as a coloured trail); all runs
 play together in one animation at real time, and each can be shown or hidden
@@ -150,14 +155,119 @@ def poses(log, planar):
     return T
 
 
-def set_camera(vis, planar):
-    """Place the camera; it looks at the world origin, where every run starts.
+CAMERA_FOV = 75.0                     # meshcat 0.3.2's default camera: vertical field of view (deg)
+MIN_ASPECT = 4 / 3                    # the frame is fitted for windows at least this wide (960 x 720)
+VEHICLE_RADIUS = 1.6 * ARM            # drawn vehicle: arm tip plus rotor disc (m)
+FRAME_MARGIN = 1.08                   # room around the fitted box (fraction of the view)
+VIEW_3D = (-1.0, -1.4, 1.1)          # three-quarter view: from front-left, above (world frame)
+VIEW_2D = (0.0, -1.0, 0.0)            # the planar x-z plane seen face-on, looking along +y
+GRID_CELL = 0.5                       # grid spacing (m)
+GRID_BEHIND = 0.5                     # 2D: the grid wall stands this far behind the x-z plane (m)
 
-    The position is given in meshcat's y-up frame ``/Cameras/default/rotated``:
-    world (x, y, z) = (x, -z, y) there. The planar scene is seen face-on from -y.
+
+def scene_points(results, planar):
+    """Every run's flown and desired positions in the world frame (m), ``(N, 3)``."""
+    return np.concatenate([world_points(p, planar) for r in results
+                           for p in (r.log.p, r.log.ref.p)])
+
+
+def _view_basis(direction):
+    """Unit vectors ``w`` (target to camera), ``right`` and ``up`` of a camera along ``direction``
+    whose up is world z (meshcat's orbit camera keeps world z up)."""
+    w = np.asarray(direction, dtype=float)
+    w = w / np.linalg.norm(w)
+    right = np.cross(-w, [0.0, 0.0, 1.0])
+    right = right / np.linalg.norm(right)
+    return w, right, np.cross(right, -w)
+
+
+def camera_distance(points, target, direction, pad=VEHICLE_RADIUS, fov=CAMERA_FOV,
+                    aspect=MIN_ASPECT, margin=FRAME_MARGIN):
+    """Distance from ``target`` along ``direction`` at which every point is in view.
+
+    A point ``q`` (relative to the target) is seen at depth ``d - q.w`` with offsets
+    ``q.right`` and ``q.up``; it is inside the frustum when each offset (plus ``pad``: the
+    drawn vehicle's radius around a position, a scalar or one per point) is at most
+    ``tan(half angle)`` times the depth. The smallest ``d`` that holds for all points is
+    the fit.
     """
-    position = [0.0, 0.0, 3.0] if planar else [-2.6, 2.4, 3.4]
-    vis["/Cameras/default/rotated/<object>"].set_property("position", position)
+    w, right, up = _view_basis(direction)
+    tan_v = np.tan(np.radians(fov) / 2) / margin
+    tan_h = tan_v * aspect
+    q = np.asarray(points, dtype=float) - target
+    need = (q @ w + np.maximum((np.abs(q @ right) + pad) / tan_h,
+                                     (np.abs(q @ up) + pad) / tan_v))
+    return float(max(need.max(), 0.5))
+
+
+def fit_view(points, direction, pad=VEHICLE_RADIUS, passes=3):
+    """``(target, distance)`` of a camera along ``direction`` that frames ``points``.
+
+    Starts at the centre of the points' bounding box and moves the target sideways
+    (along the view's right and up) until the points' image is centred, refitting the
+    distance each time.
+    """
+    points = np.asarray(points, dtype=float)
+    w, right, up = _view_basis(direction)
+    target = (points.min(axis=0) + points.max(axis=0)) / 2
+    for _ in range(passes):
+        d = camera_distance(points, target, direction, pad)
+        q = points - target
+        depth = d - q @ w
+        sx, sy = (q @ right) / depth, (q @ up) / depth      # image coordinates (tan of angle)
+        target = target + d * ((sx.max() + sx.min()) / 2 * right + (sy.max() + sy.min()) / 2 * up)
+    return target, camera_distance(points, target, direction, pad)
+
+
+def add_grid(vis, points, planar, cell=GRID_CELL):
+    """A grid sized to the scene in place of meshcat's 20 m one: the floor z = 0 (3D), or a
+    wall behind the planar x-z plane (2D), with lines every ``cell`` metres.
+
+    (Headless Chromium drops every line of meshcat's big grid that reaches behind the
+    camera, so snapshots showed only its far corner; a grid just larger than the scene is
+    whole in view.) Returns the segments' end points ``(M, 3)``.
+    """
+    import meshcat.geometry as g
+    low = np.floor(points.min(axis=0) / cell - 0.25) * cell
+    high = np.ceil(points.max(axis=0) / cell + 0.25) * cell
+    a_axis, b_axis = (0, 2) if planar else (0, 1)
+    normal = 3 - a_axis - b_axis
+    level = GRID_BEHIND if planar else min(0.0, points[:, 2].min())
+    segments = []
+    for fixed, other in ((a_axis, b_axis), (b_axis, a_axis)):
+        for value in np.arange(low[fixed], high[fixed] + cell / 2, cell):
+            for end in (low[other], high[other]):
+                point = np.empty(3)
+                point[fixed], point[other], point[normal] = value, end, level
+                segments.append(point)
+    vis.set_object(g.LineSegments(g.PointsGeometry(np.array(segments, dtype=np.float32).T),
+                                  g.LineBasicMaterial(color=0xb0b0b0)))
+    return np.array(segments)
+
+
+def set_camera(vis, planar, points, also=()):
+    """Frame ``points`` (world frame, m): every one, with the drawn vehicle around it, and the
+    points ``also`` (the grid's corners) stay in view; the camera orbits their middle.
+
+    meshcat 0.3.2's orbit controls always look at the origin and cannot be moved from
+    Python, so the scene is moved instead: the runs, the grid and the axes are shifted by
+    minus the target (the world keeps its look; the origin of the view is the target).
+    The camera is placed, at the distance that keeps every point in view, along a
+    three-quarter view (3D) or along +y facing the planar x-z plane (2D). Its position is
+    set in meshcat's y-up frame ``/Cameras/default/rotated``: world (x, y, z) = (x, -z, y)
+    there. Returns the target (world frame).
+    """
+    import meshcat.transformations as tf
+    direction = np.asarray(VIEW_2D if planar else VIEW_3D, dtype=float)
+    direction = direction / np.linalg.norm(direction)
+    also = np.reshape(np.asarray(also, dtype=float), (-1, 3))
+    pad = np.r_[np.full(len(points), VEHICLE_RADIUS), np.zeros(len(also))]
+    target, distance = fit_view(np.concatenate([points, also]), direction, pad)
+    for path in ("runs", "grid", "/Axes"):
+        vis[path].set_transform(tf.translation_matrix(-target))
+    x, y, z = distance * direction
+    vis["/Cameras/default/rotated/<object>"].set_property("position", [x, z, -y])
+    return target
 
 
 def build_scene(vis, results):
@@ -178,7 +288,10 @@ def build_scene(vis, results):
         run_vis["goal"].set_transform(tf.translation_matrix(desired[-1]))
         pieces = add_trail(run_vis["trail"], world_points(log.p, planar), color)
         trails.append((result.run.variant, pieces))
-    set_camera(vis, planar)
+    points = scene_points(results, planar)
+    vis["/Grid"].set_property("visible", False)
+    grid = add_grid(vis["grid"], points, planar)
+    set_camera(vis, planar, points, also=grid)
 
     dt = results[0].log.t[1] - results[0].log.t[0] if len(results[0].log.t) > 1 else 0.01
     anim = Animation(default_framerate=1.0 / (dt * FRAME_STRIDE))
