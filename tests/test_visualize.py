@@ -103,6 +103,43 @@ def test_three_snapshots_differ_and_show_the_vehicle(html, tmp_path):
     assert orange_counts[0] < orange_counts[2]
 
 
+def orange_pixels(img):
+    """Mask of the first run's colour (0xff6a00, shaded by the lights) in an RGB image."""
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    return (r > 0.6) & (g > 0.2) & (g < 0.55) & (b < 0.25)
+
+
+def vehicle_only_html(results):
+    """The offline HTML of ``results`` with every trail hidden: the only pixels in the
+    first run's colour are then its vehicle's body."""
+    with vz.session() as vis:
+        vz.build_scene(vis, results)
+        for r in results:
+            vis["runs"][r.run.variant]["trail"].set_property("visible", False)
+        return vz.offline_html(vis)
+
+
+@pytest.mark.skipif(vz.find_chromium() is None,
+                    reason="Chromium is not installed (apt-get install -y chromium)")
+@pytest.mark.B2
+@pytest.mark.parametrize("task, times", [("spiral", (1.0, 4.0, 8.0)), ("setpoint", (1.0, 8.0))])
+def test_camera_keeps_the_vehicle_in_the_picture(task, times, tmp_path):
+    """`quadrotor.py 2 --task spiral --snapshots 1 4 8` (and the setpoint): the vehicle is in
+    every snapshot, away from the border, at a size one can see."""
+    import matplotlib.image
+    html = vehicle_only_html([ex.execute(ex.q2_3d(task))])
+    counts = {}
+    for t in times:
+        img = matplotlib.image.imread(vz.snapshot(html, t, tmp_path / f"{task}_{t}.png"))[..., :3]
+        rows, cols = np.nonzero(orange_pixels(img))
+        counts[t] = len(rows)
+        assert len(rows) > 20, f"{task}: vehicle not visible at t = {t} s ({len(rows)} pixels)"
+        height, width = img.shape[:2]
+        assert 0.02 * height < rows.mean() < 0.98 * height, (task, t, rows.mean())
+        assert 0.02 * width < cols.mean() < 0.98 * width, (task, t, cols.mean())
+    print(f"{task}: vehicle pixels at t = " + ", ".join(f"{t:g} s: {n}" for t, n in counts.items()))
+
+
 @pytest.mark.B2
 def test_cli_with_visualisation_and_no_wait_leaves_no_server(run, tmp_path):
     before = set(meshcat_servers())
