@@ -75,6 +75,14 @@ def _angle(value):
     return f"{value:g} rad"
 
 
+def _seconds(value):
+    """A horizon as the assignment writes it: '2 pi s', else '2 s' (3 significant digits)."""
+    for k in (1, 2, 3, 4):
+        if math.isclose(value, k * math.pi, rel_tol=1e-4):
+            return f"{k if k > 1 else ''} pi s".lstrip()
+    return f"{value:.3g} s"
+
+
 def _trajectory_words(run):
     params = run.params
     if "setpoint" in params:
@@ -110,7 +118,7 @@ def _parameter_words(run, omit=()):
             words.append("flatness feed-forward omega_d, tau_d" if value == "flat"
                          else "omega_d = tau_d = 0")
         elif key == "T":
-            words.append(f"T = {_num(value)} s")
+            words.append(f"T = {_seconds(value)}")
         elif key == "yaw":
             words.append("yaw_d = 0" if value == "zero" else "yaw_d = (t/total_time) pi/3")
         elif key == "theta0":
@@ -133,7 +141,7 @@ def _parameter_words(run, omit=()):
             words.append(f"{key} = {_vector(value) if isinstance(value, (list, tuple)) else value}")
     if "T" not in run.params and not math.isclose(run.total_time, DEFAULT_TOTAL_TIME[run.vehicle],
                                                   rel_tol=1e-6):
-        words.append(f"total_time = {run.total_time:g} s")
+        words.append(f"total_time = {_seconds(run.total_time)}")
     return words
 
 
