@@ -1,6 +1,7 @@
 """The saved figures read without editing: titles in words, units, desired values dashed and
 apart, rise time / overshoot marked, the B-3 disturbance panels, the sweep heat map."""
 import math
+import os
 
 import matplotlib
 
@@ -111,6 +112,9 @@ def test_b3_figure_shows_the_disturbance_against_its_estimate(tmp_path):
     path = plotting.save(fig, tmp_path / "b3.png")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["b3.png"]      # no temporary left
+    umask = os.umask(0)
+    os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~umask                 # not mkstemp's 0600
     # runs without a disturbance or adaptive control have no such panels
     plain = plotting.run_figure(ex.execute(ex.q2_3d("setpoint", total_time=1.0), noise=False))
     assert not any(ax.get_ylabel().startswith("d_") for ax in plain.axes)

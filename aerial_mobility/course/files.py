@@ -24,6 +24,9 @@ def atomic_path(path):
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix or ".tmp",
                                dir=path.parent if str(path.parent) else ".")
     os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)         # mkstemp makes it private (0600); give it a normal file's mode
     try:
         yield Path(tmp)
         os.replace(tmp, path)

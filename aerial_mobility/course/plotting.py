@@ -433,7 +433,11 @@ def sweep_figure(result, run):
         positive = data.count() and data.min() > 0
         norm = matplotlib.colors.LogNorm() if positive and data.max() > 10 * data.min() else None
         image = ax.pcolormesh(_edges(b.values), _edges(a.values), data, cmap="viridis", norm=norm)
-        fig.colorbar(image, ax=ax, label=label)
+        bar = fig.colorbar(image, ax=ax, label=label)
+        if norm is not None:                  # log scale: plain numbers, not 3 x 10^0
+            from matplotlib.ticker import FormatStrFormatter
+            bar.ax.yaxis.set_major_formatter(FormatStrFormatter("%.2g"))
+            bar.ax.yaxis.set_minor_formatter(FormatStrFormatter("%.2g"))
         ax.set_xlabel(f"{b.name} ({_gain_unit(b.name)})")
         ax.set_ylabel(f"{a.name} ({_gain_unit(a.name)})")
         if len(b.values) <= 12:

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from ..math_utils import quat_to_R
+from .files import atomic_path
 from .plotting import FIGURE_DIR
 
 VEHICLE_SCALE = 5.0
@@ -360,19 +361,19 @@ def snapshot(html, time, path, chromium=None, size=(960, 720), timeout=90):
     commands = html.count('fetch("data:')
     page = head + SEEK_SCRIPT % {"time": float(time), "commands": commands} + tail
     path = Path(path).resolve()
-    with tempfile.TemporaryDirectory(prefix="am_snapshot_") as tmp:
+    with tempfile.TemporaryDirectory(prefix="am_snapshot_") as tmp, atomic_path(path) as shot:
         page_file = Path(tmp) / "scene.html"
         page_file.write_text(page, encoding="utf-8")
         cmd = [chromium, "--headless", "--no-sandbox", "--enable-unsafe-swiftshader",
                "--disable-gpu", "--disable-background-networking", "--no-first-run",
                "--disable-component-update", "--disable-sync", "--hide-scrollbars",
                f"--user-data-dir={tmp}/profile", f"--window-size={size[0]},{size[1]}",
-               "--virtual-time-budget=3000", f"--screenshot={path}", page_file.as_uri()]
+               "--virtual-time-budget=3000", f"--screenshot={shot}", page_file.as_uri()]
         proc = subprocess.run(cmd, capture_output=True, timeout=timeout)
-    if not path.exists():
-        last = proc.stderr.decode(errors="replace").strip().splitlines()[-1:]
-        raise RuntimeError(f"Chromium wrote no screenshot (exit {proc.returncode})"
-                           + (f": {last[0]}" if last else ""))
+        if shot.stat().st_size == 0:          # atomic_path made it empty; Chromium wrote nothing
+            last = proc.stderr.decode(errors="replace").strip().splitlines()[-1:]
+            raise RuntimeError(f"Chromium wrote no screenshot (exit {proc.returncode})"
+                               + (f": {last[0]}" if last else ""))
     return path
 
 
