@@ -144,3 +144,17 @@ def test_sweep_heat_map_names_the_swept_gains_and_marks_diverged_and_best_cells(
                for label in labels)
     path = plotting.plot_sweep(result, run, tmp_path)
     assert path.name == "3d_q2_spiral_yaw_zero_gains_6_4_150_25_sweep_K_P_K_D_rmse.png"
+
+
+def test_a2_figure_needs_no_a5_stub(setpoint_2d, monkeypatch):
+    """In a student release with A-5 not done yet, the A-2 figure is drawn without theta_ref."""
+    from aerial_mobility import trajectories
+
+    def stub(*args):
+        raise NotImplementedError("Problem A-5: complete flatness_2d")
+
+    monkeypatch.setattr(trajectories, "flatness_2d", stub)
+    fig = plotting.run_figure(setpoint_2d)
+    [ax] = [ax for ax in fig.axes if ax.get_ylabel() == "theta (rad)"]
+    assert [line.get_label() for line in ax.get_lines()] == ["theta"]
+    plotting._pyplot().close(fig)
