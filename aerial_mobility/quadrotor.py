@@ -4,8 +4,10 @@ State: position ``p``, velocity ``v`` (world frame), attitude quaternion ``q``
 ``[w, x, y, z]`` with its rotation matrix ``R`` (body to world), body-frame
 angular velocity ``omega``.
 
-Students: please only complete the parts between ``# BEGIN SOLUTION`` and
-``# END SOLUTION`` (they are the "..." parts of the assignment).
+Student-facing: the model (B-1), cascaded control on SO(3) (B-2) and the two
+disturbance estimators of adaptive control (B-3) are the assignment's "..."
+parts; each method's docstring gives its problem, the equations and a hint.
+This file mirrors the planar :mod:`aerial_mobility.quadrotor_2d`.
 """
 import math
 
@@ -72,8 +74,7 @@ class Quadrotor:
                            [-a, a, a, -a],
                            [-k, k, -k, k]])                # [T, tau_x, tau_y, tau_z] = B u
         self.B_inv = np.linalg.inv(self.B)
-        self.total_time = 3 * np.pi
-        self.total_step = int(self.total_time / self.dt + 1)
+        self.total_time = 3 * np.pi      # horizon, s (total_step follows it)
 
         for name, value in self.DEFAULT_GAINS.items():
             setattr(self, name, value)
@@ -105,6 +106,19 @@ class Quadrotor:
         """Roll, pitch, yaw (rad) of ``R`` (computed when read)."""
         return R_to_euler_rpy(self.R)
 
+    @property
+    def total_time(self):
+        """Horizon of a run, s, in (0, 600]; ``total_step = int(total_time/dt + 1)`` samples."""
+        return self._total_time
+
+    @total_time.setter
+    def total_time(self, value):
+        self._total_time = validation.total_time(value)
+
+    @property
+    def total_step(self):
+        return int(self._total_time / self.dt + 1)
+
     # -- settable parameters with checks (not on the per-step path) --
     @property
     def adaptive(self):
@@ -114,7 +128,8 @@ class Quadrotor:
     @adaptive.setter
     def adaptive(self, value):
         if value not in self.ADAPTIVE_METHODS:
-            raise ValueError(f"adaptive must be one of {self.ADAPTIVE_METHODS}, got {value!r}")
+            raise validation.InvalidValue(
+                "adaptive", f"adaptive must be one of {self.ADAPTIVE_METHODS}, got {value!r}")
         self._adaptive = value
 
     @property
@@ -126,7 +141,8 @@ class Quadrotor:
     def A_s(self, value):
         a_s = validation.finite_float("A_s", value)
         if a_s >= 0:
-            raise ValueError(f"A_s must be negative (a stable predictor), got {a_s:g}")
+            raise validation.InvalidValue("A_s", f"A_s must be negative (a stable predictor), "
+                                                 f"got {a_s:g}")
         self._A_s = a_s
         self._l1_gain = None          # recomputed once by _l1_update for the new A_s
 
@@ -141,25 +157,35 @@ class Quadrotor:
 
     # ------------------------------------------------------------------ model
     def dynamics(self, u):
-        """Problem B-1: advance the 3D model by one Euler step of ``dt``.
+        """Problem B-1: advance the 3D model by one forward-Euler step of ``dt``.
 
-        Hint: translational dynamics in the world frame, rotational dynamics in
-        the body frame (Euler's equation); the quaternion is integrated by right
-        multiplication with ``exp([0, omega dt / 2])``. Noise: three draws for
-        the velocity, then three for the angular velocity.
+        With ``[T, tau_x, tau_y, tau_z] = B u`` (u clipped to [umin, umax] first, and stored):
+
+        - ``p' = v`` (world frame)
+        - ``v' = [0, 0, -g] + R [0, 0, T/m] + d`` (world frame; ``d`` the disturbance)
+        - ``omega' = J^-1 (tau - omega x J omega)`` (body frame, Euler's equation)
+
+        then ``p += dt v``, ``v += dt v' + dt sigma_t n3``,
+        ``q = q (x) exp([0, omega dt / 2])`` (right multiplication: body-frame rate),
+        ``R = R(q)``, ``omega += dt omega' + dt sigma_r n3`` (three standard normal
+        draws for v first, then three for omega); ``self.a = v'``.
+
+        Hint: every derivative from the state *before* the step (the reference
+        printout depends on it); the quaternion helpers are in ``math_utils``.
 
         Parameters
         ----------
         u : array_like (4,)
-            Rotor forces (N); clipped to [umin, umax] and stored in ``self.u``.
+            Rotor forces, N.
         """
+        u = validation.rotor_forces(u, 4)
         # BEGIN SOLUTION
         self.u = np.minimum(np.maximum(u, self.umin), self.umax)      # clip to the rotor limits
         wrench = self.B @ self.u                     # [T, tau] = B u
         T, tau = wrench[0], wrench[1:]
 
         vdot = self.gravity + (T / self.m) * self.R[:, 2] + self.d   # R [0,0,T/m] = (T/m) R e3
-        omegadot = self.J_inv @ (tau - cross(self.omega, self.J @ self.omega))   # Euler
+        omegadot = self.J_inv @ (tau - cross(self.omega, self.J @ self.omega))   # Euler's eq.
 
         self.p = self.p + self.dt * self.v
         self.v = self.v + self.dt * vdot + self.dt * self.sigma_t * self.rng.standard_normal(3)
@@ -174,18 +200,36 @@ class Quadrotor:
 
     # ------------------------------------------------------------ controllers
     def cascaded_control(self, p_d, v_d, a_d, yaw_d):
-        """Problem B-2: cascaded controller on SO(3).
+        """Problem B-2: cascaded control, position loop then attitude loop on SO(3).
 
-        Hint: desired acceleration ``f_d`` from the position loop; thrust is its
-        projection on the body z axis; the desired attitude is ``R_d = R_AE R_EB``:
-        ``R_AE`` yaws by ``yaw_d``, ``R_EB`` tilts e3 onto ``z_d = f_d/|f_d|`` seen in
-        the yawed frame E (``z_d^E = R_AE^T z_d``), so that ``R_d e3 = z_d``; the attitude error
-        ``vee(R_e - R_e^T)`` with ``R_e = R_d^T R`` drives the torque.
+        - ``f_d = [0, 0, g] + a_d - K_P (p - p_d) - K_D (v - v_d)`` (desired acceleration)
+        - ``T = m (R e3) . f_d`` (its projection on the body z axis)
+        - desired attitude ``R_d = R_AE R_EB``: ``R_AE`` = rotation about z by ``yaw_d``
+          (world A from the yawed frame E); ``z_d = f_d/|f_d|``, ``z_d^E = R_AE^T z_d``,
+          ``n = e3 x z_d^E``, ``rho = asin |n|``, ``R_EB`` = rotation about ``n/|n|``
+          by ``rho`` (identity when ``|n| = 0``), so that ``R_d e3 = z_d``
+        - ``R_e = R_d^T R``, ``alpha = -K_Ptau vee(R_e - R_e^T) - K_Dtau (omega - omega_d)
+          + alpha_d`` (here ``omega_d = alpha_d = 0``)
+        - ``tau = J alpha + omega x J omega``, ``u = B^-1 [T, tau]``
+
+        Hint: tilt in the yawed frame E, not in the world frame: ``R_AE R_EB`` with a
+        world-frame tilt puts the thrust axis off ``f_d`` by the yaw. Guard
+        ``|n| = 0`` (no division by zero).
+
+        Reference: T. Lee, M. Leok, N. H. McClamroch, "Geometric tracking control of a
+        quadrotor UAV on SE(3)", IEEE CDC 2010 (the attitude error on SO(3)).
+
+        Parameters
+        ----------
+        p_d, v_d, a_d : array_like (3,)
+            Desired position (m), velocity (m/s), acceleration (m/s^2), world frame.
+        yaw_d : float, rad
+            Desired yaw.
 
         Returns
         -------
         u : ndarray (4,)
-            Rotor forces (N), ``u = B^-1 [T, tau]``.
+            Rotor forces, N (not clipped: ``dynamics`` clips).
         """
         # BEGIN SOLUTION
         f_d = (-self.gravity + a_d
@@ -207,17 +251,28 @@ class Quadrotor:
         R_e = R_d.T @ self.R
         omega_d = alpha_d = ZERO3                                          # no rate feed-forward
         alpha = -self.K_Ptau * vee(R_e - R_e.T) - self.K_Dtau * (self.omega - omega_d) + alpha_d
-        tau = self.J @ alpha - cross(self.J @ self.omega, self.omega)
+        tau = self.J @ alpha + cross(self.omega, self.J @ self.omega)     # gyroscopic term
         return self.B_inv @ np.array([T, tau[0], tau[1], tau[2]])        # u = B^-1 [T, tau]
         # END SOLUTION
 
     def adaptive_control(self, p_d, v_d, a_d, yaw_d):
         """Problem B-3: cascaded control with the disturbance estimate removed.
 
-        ``self.adaptive`` picks the estimator: "integral" (``d_hat = K_I *
-        integral of (p - p_d) dt``) or "l1" (piecewise-constant L1 adaptation
-        with predictor pole ``A_s`` and low-pass ``lpf_alpha``). The law is the
-        cascaded one with ``f_d`` reduced by ``d_hat``.
+        ``self.adaptive`` picks the estimator: "integral" (:meth:`_integral_update`)
+        or "l1" (:meth:`_l1_update`, :meth:`_l1_predict`). The law is the cascaded
+        one with ``f_d`` reduced by ``d_hat``: ``cascaded_control(p_d, v_d, a_d - d_hat, yaw_d)``.
+
+        Parameters
+        ----------
+        p_d, v_d, a_d : array_like (3,)
+            Desired position (m), velocity (m/s), acceleration (m/s^2), world frame.
+        yaw_d : float, rad
+            Desired yaw.
+
+        Returns
+        -------
+        u : ndarray (4,)
+            Rotor forces, N.
         """
         if self.adaptive == "integral":
             self._integral_update(p_d)
@@ -229,7 +284,17 @@ class Quadrotor:
         return u
 
     def _integral_update(self, p_d):
-        """Problem B-3 (integral): accumulate the position error, scale by K_I."""
+        """Problem B-3 (integral): ``d_hat = K_I * integral of (p - p_d) dt``.
+
+        Accumulate ``e_p dt`` each step in ``self.int_e_p`` (m s), then
+        ``d_hat = K_I int_e_p`` (m/s^2; ``K_I`` in 1/s^3). A plain sum of ``e_p``
+        without ``dt`` is the same with ``K_I = K_sum / dt``. ``reset()`` clears it.
+
+        Parameters
+        ----------
+        p_d : array_like (3,)
+            Desired position, m, world frame.
+        """
         # BEGIN SOLUTION
         self.int_e_p = self.int_e_p + (self.p - p_d) * self.dt
         self.d_hat = self.K_I * self.int_e_p
@@ -238,15 +303,22 @@ class Quadrotor:
     def _l1_update(self):
         """Problem B-3 (L1): piecewise-constant adaptation law and low-pass filter.
 
-        ``d_new = -(e^{A_s dt} - I)^-1 A_s e^{A_s dt} (v_hat - v)``, then
-        ``d_hat = alpha d_hat + (1 - alpha) d_new``. With ``A_s = a_s I`` the
-        matrix gain is the scalar ``-a_s e^{a_s dt} / (e^{a_s dt} - 1)``: compute it
-        once (cache it in ``self._l1_gain``), not every step.
+        - ``d_new = -(e^{A_s dt} - I)^-1 A_s e^{A_s dt} (v_hat - v)``
+        - ``d_hat = alpha d_hat + (1 - alpha) d_new`` (``alpha = lpf_alpha``)
+
+        With ``A_s = a_s I`` the matrix gain is the scalar
+        ``-a_s e^{a_s dt} / (e^{a_s dt} - 1)``: compute it once (cache it in
+        ``self._l1_gain``), not every step; ``math.expm1`` gives ``e^x - 1`` without
+        cancellation for small ``a_s dt``. ``d_hat``, ``v_hat`` in m/s^2 and m/s, world frame.
+
+        Reference: N. Hovakimyan, C. Cao, "L1 Adaptive Control Theory", SIAM 2010
+        (piecewise-constant adaptation law); Z. Wu et al., "L1 Quad: L1 adaptive
+        augmentation of geometric control for agile quadrotors", 2023.
         """
         # BEGIN SOLUTION
         if self._l1_gain is None:
-            e = math.exp(self.A_s * self.dt)
-            self._l1_gain = -self.A_s * e / (e - 1.0)     # -(e^{A_s dt} - I)^-1 A_s e^{A_s dt}
+            e = math.exp(self.A_s * self.dt)            # expm1: e - 1 without cancellation
+            self._l1_gain = -self.A_s * e / math.expm1(self.A_s * self.dt)   # -(e^{A_s dt} - I)^-1 A_s e^{A_s dt}
         d_new = self._l1_gain * (self.v_hat - self.v)
         self.d_hat = self.lpf_alpha * self.d_hat + (1.0 - self.lpf_alpha) * d_new
         # END SOLUTION
@@ -254,14 +326,57 @@ class Quadrotor:
     def _l1_predict(self, u):
         """Problem B-3 (L1): one Euler step of the velocity predictor.
 
-        ``v_hat' = [0, 0, -g] + (T/m) R e3 + d_hat + A_s (v_hat - v)`` with the
-        thrust the rotors actually produce (``u`` clipped, as ``dynamics``
-        will apply it), not the command: with the command the predictor
-        diverges whenever a rotor saturates.
+        ``v_hat' = [0, 0, -g] + (T/m) R e3 + d_hat + A_s (v_hat - v)``,
+        ``v_hat += dt v_hat'``, with ``T`` the thrust the rotors actually produce
+        (``u`` clipped to [umin, umax], as ``dynamics`` will apply it).
+
+        Hint: not the commanded thrust: with the command the predictor diverges
+        whenever a rotor saturates.
+
+        Parameters
+        ----------
+        u : ndarray (4,)
+            Rotor forces commanded this step, N.
         """
         # BEGIN SOLUTION
-        T_applied = self.B[0] @ np.clip(u, self.umin, self.umax)
+        T_applied = self.B[0] @ np.minimum(np.maximum(u, self.umin), self.umax)   # clipped
         v_hat_dot = (self.gravity + (T_applied / self.m) * self.R[:, 2]
                      + self.d_hat + self.A_s * (self.v_hat - self.v))
         self.v_hat = self.v_hat + self.dt * v_hat_dot
         # END SOLUTION
+
+    # ------------------------------ course machinery (not part of the assignment)
+    #: The state a run's log samples before every step.
+    LOGGED = ("p", "v", "q", "omega", "d_hat")
+
+    @staticmethod
+    def log_record(samples):
+        """A run log's fields from the logged samples (:data:`LOGGED`)."""
+        return {"p": samples["p"], "v": samples["v"], "omega": samples["omega"],
+                "attitude": R_to_euler_rpy(quat_to_R(samples["q"])),
+                "quaternion": samples["q"], "d_hat": samples["d_hat"]}
+
+    def divergence(self):
+        """Why the state can no longer be simulated, or None (see :func:`diverged`)."""
+        if not diverged(self.p, self.v, self.q, self.omega, self.R[2, 2]):
+            return None
+        for name in ("p", "v", "q", "omega"):
+            if not np.all(np.isfinite(getattr(self, name))):
+                return f"{name} is not finite"
+        if self.R[2, 2] < 0:
+            return f"flipped over: body z points down (R[2,2] = {self.R[2, 2]:.3g})"
+        return "the state is beyond floating-point range"
+
+
+def diverged(p, v, q, omega, R22):
+    """True where the state is not finite or the vehicle flipped (body z down: R[2,2] < 0).
+
+    For one vehicle (``R22`` a float) or a batch (leading axis N): the scalar
+    simulation and the batch use this one test.
+    """
+    if np.ndim(R22) == 0:            # one vehicle: a sum of Python floats is the cheapest test
+        total = sum(p.tolist()) + sum(v.tolist()) + sum(q.tolist()) + sum(omega.tolist())
+        return not math.isfinite(total) or R22 < 0
+    finite = (np.isfinite(p).all(-1) & np.isfinite(v).all(-1) & np.isfinite(q).all(-1)
+              & np.isfinite(omega).all(-1))
+    return ~finite | (R22 < 0)

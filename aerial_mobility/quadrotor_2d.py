@@ -1,19 +1,37 @@
 """The planar quadrotor of Part A (x horizontal, y up) and its controllers.
 
-Students: please only complete the parts between ``# BEGIN SOLUTION`` and
-``# END SOLUTION`` (they are the "..." parts of the assignment).
+Student-facing: the model (A-1), cascaded control (A-2) and LQR (A-3) are the
+assignment's "..." parts. Each method's docstring gives its problem, the
+equations and a hint; state and parameters are plain attributes, as in the
+starter code. The 3D vehicle (:mod:`aerial_mobility.quadrotor`) mirrors this file.
 """
+import math
+
 import numpy as np
 
 from . import validation
-from .validation import Gain
+from .validation import Gain, InvalidValue
 
 
 def lqr_hover_model(g):
-    """Problem A-3: the hover linearisation, state [x, y, vx, vy, theta, omega].
+    """Problem A-3: the planar model linearised around hover.
 
-    Hint: linearise the planar model around hover (theta small, T = m g); the
-    inputs are ``[T/m - g, tau/J]`` (m/s^2, rad/s^2). Returns ``(A, B)``.
+    State ``x = [x, y, vx, vy, theta, omega]``, input ``U = [T/m - g, tau/J]``.
+    Around hover (theta small, T = m g): ``x' = vx``, ``y' = vy``,
+    ``vx' = -g theta``, ``vy' = T/m - g``, ``theta' = omega``, ``omega' = tau/J``,
+    i.e. ``x_dot = A x + B U`` with ``A[0,2] = A[1,3] = A[4,5] = 1``,
+    ``A[2,4] = -g``, ``B[3,0] = B[5,1] = 1``.
+
+    Parameters
+    ----------
+    g : float
+        Gravity, m/s^2.
+
+    Returns
+    -------
+    A : ndarray (6, 6)
+    B : ndarray (6, 2)
+        Input matrix for ``U`` (m/s^2, rad/s^2).
     """
     # BEGIN SOLUTION
     A = np.zeros((6, 6))
@@ -26,18 +44,39 @@ def lqr_hover_model(g):
 
 
 def lqr_gain(g, Q, R):
-    """``K`` of ``control.lqr`` on the hover model; ``ValueError`` if it does not stabilise."""
+    """The LQR gain of the hover model (``control.lqr``), checked to stabilise it.
+
+    Parameters
+    ----------
+    g : float
+        Gravity, m/s^2.
+    Q : ndarray (6, 6)
+        State weight (positive semidefinite).
+    R : ndarray (2, 2)
+        Input weight (positive definite).
+
+    Returns
+    -------
+    K : ndarray (2, 6)
+        ``U = -K (x - x_d)``.
+
+    Raises
+    ------
+    InvalidValue
+        (named ``Q_lqr/R_lqr``) when the weights give no stabilising gain.
+    """
     import control   # imported on first use: python-control takes ~1 s to import
     A, B = lqr_hover_model(g)
     try:
         K, _, _ = control.lqr(A, B, Q, R)
     except Exception as exc:  # python-control raises several types here
-        raise ValueError(f"Q_lqr/R_lqr give no stabilising LQR gain: {exc}") from None
+        raise InvalidValue("Q_lqr/R_lqr", f"Q_lqr/R_lqr give no stabilising LQR gain: {exc}") from None
     K = np.asarray(K)
     slowest = np.linalg.eigvals(A - B @ K).real.max()
     if slowest > -1e-9:   # a state Q does not weigh is left unstabilised
-        raise ValueError("Q_lqr/R_lqr give no stabilising LQR gain: closed-loop eigenvalue "
-                         f"with real part {slowest:.3g} >= 0 (weigh every state in Q)")
+        raise InvalidValue("Q_lqr/R_lqr", "Q_lqr/R_lqr give no stabilising LQR gain: closed-"
+                           f"loop eigenvalue with real part {slowest:.3g} >= 0 (weigh every "
+                           "state in Q)")
     return K
 
 
@@ -87,8 +126,7 @@ class Quadrotor_2D:
         self.B = np.array([[1.0, 1.0],
                            [-self.arm, self.arm]])   # [T, tau] = B u
         self.B_inv = np.linalg.inv(self.B)
-        self.total_time = 2 * np.pi
-        self.total_step = int(self.total_time / self.dt + 1)
+        self.total_time = 2 * np.pi      # horizon, s (total_step follows it)
 
         for name, value in self.DEFAULT_GAINS.items():
             setattr(self, name, value)
@@ -114,6 +152,19 @@ class Quadrotor_2D:
         self.t = 0.0
         self.step = 0
 
+    @property
+    def total_time(self):
+        """Horizon of a run, s, in (0, 600]; ``total_step = int(total_time/dt + 1)`` samples."""
+        return self._total_time
+
+    @total_time.setter
+    def total_time(self, value):
+        self._total_time = validation.total_time(value)
+
+    @property
+    def total_step(self):
+        return int(self._total_time / self.dt + 1)
+
     # -- LQR weights: validated, and the gain is recomputed once per change --
     @property
     def Q_lqr(self):
@@ -135,6 +186,11 @@ class Quadrotor_2D:
         self._set_weights(self._Q_lqr,
                           validation.weight_matrix("R_lqr", value, 2, definite=True))
 
+    def set_lqr_weights(self, Q, R):
+        """Set both LQR weights at once (one gain computation; refused together)."""
+        self._set_weights(validation.weight_matrix("Q_lqr", Q, 6, definite=False),
+                          validation.weight_matrix("R_lqr", R, 2, definite=True))
+
     def _set_weights(self, Q, R):
         """New weights and their gain; weights without a stabilising gain are refused."""
         try:
@@ -152,17 +208,28 @@ class Quadrotor_2D:
 
     # ------------------------------------------------------------------ model
     def dynamics(self, u):
-        """Problem A-1: advance the planar model by one Euler step of ``dt``.
+        """Problem A-1: advance the planar model by one forward-Euler step of ``dt``.
 
-        Hint: every derivative is computed from the state before the step,
-        then all states are advanced; noise enters the velocity (two draws)
-        and then the angular velocity (one draw).
+        With ``[T, tau] = B u`` (u clipped to [umin, umax] first, and stored):
+
+        - ``p' = v``
+        - ``v' = [0, -g] + (T/m) [-sin theta, cos theta]``
+        - ``theta' = omega``
+        - ``omega' = tau / J``
+
+        then ``p += dt p'``, ``v += dt v' + dt sigma_t n2``, ``theta += dt theta'``,
+        ``omega += dt omega' + dt sigma_r n1`` (n2, n1 standard normal draws from
+        ``self.rng``: v's two first, then omega's one); ``self.a = v'``.
+
+        Hint: every derivative is computed from the state *before* the step,
+        then all states are advanced (the reference printout depends on it).
 
         Parameters
         ----------
         u : array_like (2,)
-            Rotor forces (N); clipped to [umin, umax] and stored in ``self.u``.
+            Rotor forces, N.
         """
+        u = validation.rotor_forces(u, 2)
         # BEGIN SOLUTION
         self.u = np.minimum(np.maximum(u, self.umin), self.umax)      # clip to the rotor limits
         T, tau = self.B @ self.u                               # [T, tau] = B u
@@ -185,17 +252,30 @@ class Quadrotor_2D:
 
     # ------------------------------------------------------------ controllers
     def cascaded_control(self, p_d, v_d, a_d, omega_d=0., tau_d=0.):
-        """Problem A-2: cascaded (position, then attitude) controller.
+        """Problem A-2: cascaded control, position loop then attitude loop.
 
-        Hint: the position loop gives a desired acceleration ``f_d``; its
-        direction sets the desired angle ``theta_d``, its projection on the
-        body axis the thrust; the attitude loop turns ``theta_d`` into a torque.
-        ``omega_d`` and ``tau_d`` (rad/s, rad/s^2) are the feed-forward of A-5.
+        - ``f_d = [0, g] + a_d - K_P (p - p_d) - K_D (v - v_d)`` (desired acceleration)
+        - ``T = m [-sin theta, cos theta] . f_d`` (its projection on the body axis)
+        - ``theta_d = -atan2(f_d,x, f_d,y)`` (the body axis along ``f_d``)
+        - ``tau = J (-K_Ptau (theta - theta_d) - K_Dtau (omega - omega_d) + tau_d)``
+        - ``u = B^-1 [T, tau]``
+
+        Hint: use ``atan2``, not ``arctan(f_x / f_y)``, which is wrong by pi when
+        ``f_d,y < 0``. ``omega_d`` and ``tau_d`` are the flatness feed-forward of A-5.
+
+        Parameters
+        ----------
+        p_d, v_d, a_d : array_like (2,)
+            Desired position (m), velocity (m/s), acceleration (m/s^2), world frame.
+        omega_d : float, rad/s
+            Desired angular velocity (feed-forward).
+        tau_d : float, rad/s^2
+            Desired angular acceleration (feed-forward).
 
         Returns
         -------
         u : ndarray (2,)
-            Rotor forces (N), ``u = B^-1 [T, tau]``.
+            Rotor forces, N (not clipped: ``dynamics`` clips).
         """
         # BEGIN SOLUTION
         f_d = (np.array([0.0, self.g]) + a_d
@@ -208,11 +288,24 @@ class Quadrotor_2D:
         # END SOLUTION
 
     def linear_control(self, p_d):
-        """Problem A-3: LQR on the hover linearisation, setpoint ``p_d``.
+        """Problem A-3: LQR on the hover linearisation (:func:`lqr_hover_model`).
 
-        Hint: build A and B of the linear model around hover, get K from
-        ``control.lqr(A, B, Q, R)`` once (``self.K_lqr`` caches it), then
-        ``U = -K (x - x_d)``, ``T = m (U[0] + g)``, ``tau = J U[1]``.
+        - ``x = [x, y, vx, vy, theta, omega]``, ``x_d = [p_d, 0, 0, 0, 0]``
+        - ``U = -K (x - x_d)`` with ``K`` from ``control.lqr(A, B, Q_lqr, R_lqr)``
+        - ``T = m (U[0] + g)``, ``tau = J U[1]``, ``u = B^-1 [T, tau]``
+
+        Hint: ``K`` depends only on the weights: compute it once, not every step
+        (``self.K_lqr`` caches it).
+
+        Parameters
+        ----------
+        p_d : array_like (2,)
+            Setpoint, m, world frame.
+
+        Returns
+        -------
+        u : ndarray (2,)
+            Rotor forces, N.
         """
         # BEGIN SOLUTION
         x = np.array([self.p[0], self.p[1], self.v[0], self.v[1], self.theta, self.omega])
@@ -222,3 +315,38 @@ class Quadrotor_2D:
         tau = self.J * U[1]
         return self.B_inv @ np.array([T, tau])
         # END SOLUTION
+
+    # ------------------------------ course machinery (not part of the assignment)
+    #: The state a run's log samples before every step.
+    LOGGED = ("p", "v", "theta", "omega")
+
+    @staticmethod
+    def log_record(samples):
+        """A run log's fields from the logged samples (:data:`LOGGED`)."""
+        return {"p": samples["p"], "v": samples["v"], "attitude": samples["theta"],
+                "omega": samples["omega"]}
+
+    def divergence(self):
+        """Why the state can no longer be simulated, or None (see :func:`diverged`)."""
+        if not diverged(self.p, self.v, self.theta, self.omega):
+            return None
+        for name in ("p", "v", "theta", "omega"):
+            if not np.all(np.isfinite(getattr(self, name))):
+                return f"{name} is not finite"
+        if abs(self.theta) > math.pi / 2:
+            return f"flipped over: |theta| = {abs(self.theta):.3g} rad > pi/2"
+        return "the state is beyond floating-point range"
+
+
+def diverged(p, v, theta, omega):
+    """True where the planar state is not finite or the vehicle flipped (|theta| > pi/2).
+
+    For one vehicle (p, v (2,), floats) or a batch (leading axis N): the scalar
+    simulation and the batch use this one test.
+    """
+    if np.ndim(theta) == 0:          # one vehicle: a sum of Python floats is the cheapest test
+        finite = math.isfinite(sum(p.tolist()) + sum(v.tolist()) + theta + omega)
+        return not finite or abs(theta) > math.pi / 2   # (a finite overflow of the sum is
+    finite = (np.isfinite(p).all(-1) & np.isfinite(v).all(-1)   # caught as not finite)
+              & np.isfinite(theta) & np.isfinite(omega))
+    return ~finite | (np.abs(theta) > np.pi / 2)

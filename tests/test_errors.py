@@ -1,4 +1,5 @@
 """Bad input and blow-ups: one clear line, exit status 2 (or 3 for a diverged run), no traceback."""
+import dataclasses
 import json
 
 import numpy as np
@@ -24,8 +25,8 @@ BAD_INVOCATIONS = [
     ("2d", ["2", "--gains", "1", "2", "x", "4"], "--gains"),
     ("2d", ["2", "--gains", "1", "nan", "3", "4"], "--gains"),
     ("2d", ["2", "--setpoint", "inf", "1"], "--setpoint"),
-    ("2d", ["2", "--gains", "-1", "2", "3", "4"], "K_P in --gains"),
-    ("3d", ["2", "--gains", "1", "2", "3", "-4"], "K_Dtau in --gains"),
+    ("2d", ["2", "--gains", "-1", "2", "3", "4"], "--gains: K_P"),
+    ("3d", ["2", "--gains", "1", "2", "3", "-4"], "--gains: K_Dtau"),
     ("2d", ["2", "--total-time", "0"], "--total-time"),
     ("2d", ["2", "--total-time", "-3"], "--total-time"),
     ("3d", ["2", "--total-time", "1e6"], "--total-time"),
@@ -152,7 +153,7 @@ def test_one_diverged_run_does_not_stop_the_question(monkeypatch, capsys, tmp_pa
 
     def with_a_bad_run(question):
         runs = original(question)
-        runs[1].settings.update(K_Ptau=0.5, K_Dtau=0.0)
+        runs[1] = dataclasses.replace(runs[1], gains=(6.0, 4.0, 0.5, 0.0))
         return runs
 
     monkeypatch.setattr(ex, "all_runs_2d", with_a_bad_run)

@@ -59,7 +59,8 @@ def test_question_1_prints_the_reference(run, script, reference):
         # printed to 8 significant digits: compare to the printing precision
         np.testing.assert_allclose(g, w, rtol=1e-6, atol=1e-12, err_msg=label)
     separators = [line for line in proc.stdout.splitlines() if line and set(line) == {"*"}]
-    assert len(separators) == 2                    # three blocks, separated by asterisks
+    assert len(separators) == 3                    # as the starter code: asterisks before each block
+    assert separators == ["*" * 24] * 3
 
 
 @pytest.mark.A1

@@ -8,6 +8,10 @@ exactly those of the single runs with those seeds.
 """
 import numpy as np
 
+from .. import metrics
+from .runs import AXES, DISTURBANCES, make_robot
+from .simulation import CONTROLLERS, sample_reference, simulate
+
 try:
     from ..instructor import vectorized
 except ImportError:           # the student release: no vectorised control laws
@@ -29,7 +33,6 @@ class ScalarLoop:
     """
 
     def __init__(self, run, n, seed=None, gains=None):
-        from .experiments import make_robot
         self.n, self.run = n, run
         self.robots = [make_robot(run, None if seed is None else seed + i) for i in range(n)]
         for name, values in (gains or {}).items():
@@ -77,8 +80,6 @@ def make_batch(run, n, seed=None, noise=None, gains=None):
 
 def _loop(run, loop, steps):
     """Run the copies of a :class:`ScalarLoop` one by one with :func:`simulate`."""
-    from .experiments import AXES, DISTURBANCES
-    from .simulation import CONTROLLERS, simulate
     dim, n_u = len(AXES[run.vehicle]), (2 if run.vehicle == "2d" else 4)
     p = np.full((steps, loop.n, dim), np.nan)
     u, u_cmd = np.full((steps, loop.n, n_u), np.nan), np.full((steps, loop.n, n_u), np.nan)
@@ -113,8 +114,6 @@ def simulate_batch(run, n, seed=None, noise=None, gains=None, batch=None):
     -------
     BatchLog
     """
-    from .experiments import DISTURBANCES
-    from .simulation import CONTROLLERS, sample_reference
     batch = batch or make_batch(run, n, seed, noise, gains)
     n = batch.n
     steps = int(run.total_time / batch.dt + 1)
@@ -141,8 +140,6 @@ def simulate_batch(run, n, seed=None, noise=None, gains=None, batch=None):
 
 def batch_metrics(run, blog):
     """Per-copy metric dictionaries (``None`` for a copy that diverged)."""
-    from .. import metrics
-    from .experiments import AXES
     axes = AXES[run.vehicle]
     out = []
     for i in range(blog.p.shape[1]):

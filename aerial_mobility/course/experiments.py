@@ -1,72 +1,131 @@
-"""Each question of the assignment as data: the runs it makes and how to run one.
+"""The assignment's questions as data, and how a run is executed.
 
-A :class:`Run` says which vehicle, controller, trajectory, settings and
-horizon; :func:`execute` simulates it and computes its metrics, and
-:func:`execute_seeds` does so for several seeds as one batch. For each question,
-``all_runs_2d(q)`` / ``all_runs_3d(q)`` list every experiment of SPEC section 5
-in the assignment's order, and ``q2_2d`` ... ``q3_3d`` build the single run that
-the command-line variant options describe.
+For each script and question: its text and the variant options it accepts
+(:data:`QUESTIONS`), every experiment of SPEC section 5 in the assignment's
+order (:func:`all_runs_2d`, :func:`all_runs_3d`), and the builders ``q2_2d`` ...
+``q3_3d`` that make the single run a set of variant options describes
+(keyword = option name). Question 1 is :func:`model_printout`.
+
+:func:`execute` simulates one :class:`~aerial_mobility.course.runs.Run` and
+computes its metrics; :func:`execute_seeds` does so for several seeds as one
+batch. A :class:`Summary` is what a table row and a JSON entry show.
 """
 import math
-from dataclasses import dataclass, field
+import sys
+from dataclasses import dataclass
 
 import numpy as np
 
 from .. import metrics
-from ..quadrotor import Quadrotor
-from ..quadrotor_2d import Quadrotor_2D
+from ..validation import MAX_TOTAL_TIME
+from .runs import CONTROLLERS as CONTROLLER_NAMES
+from .runs import (AXES, BEST_KI, CONSTANT_DISTURBANCE, DEFAULT_SEED, DISTURBANCES,  # noqa: F401
+                   GAIN_NAMES, GAINS_2D, GAINS_3D, KI_VALUES, L1_DEFAULTS, LQR_Q, LQR_R, Run,
+                   VEHICLES, constant_disturbance, make_robot, null_metrics,
+                   time_variant_disturbance)
 from .simulation import CONTROLLERS, simulate
-from ..trajectories import (Figure8, FlatFeedforward, NaiveLine, RestToRest, Setpoint, Spiral,
-                           WithoutTerms, YawRamp)
 
-DEFAULT_SEED = 0
-AXES = {"2d": ("x", "y"), "3d": ("x", "y", "z")}
-GAIN_NAMES = ("K_P", "K_D", "K_Ptau", "K_Dtau")
+SCRIPT = {"2d": "2d.py", "3d": "quadrotor.py"}
 
-# Gain sets (K_P, K_D, K_Ptau, K_Dtau) compared in the questions.
-GAINS_2D = {"tuned": (6.0, 4.0, 150.0, 25.0), "soft": (2.0, 2.0, 40.0, 10.0)}
-GAINS_3D = {"soft": (2.0, 2.0, 50.0, 12.0), "tuned": (6.0, 4.0, 150.0, 25.0),
-            "stiff": (10.0, 6.0, 200.0, 30.0)}
-KI_VALUES = (1.0, 3.0, 10.0)      # integral gains of B-3 (stable while K_I < K_P K_D)
-BEST_KI = 3.0                     # lowest spiral RMSE of the three (checked by a test)
-CONSTANT_DISTURBANCE = (0.5, 0.5, 1.0)   # m/s^2
-LQR_Q = Quadrotor_2D.DEFAULT_Q
-LQR_R = Quadrotor_2D.DEFAULT_R
+#: Per script and question: the text (``--help``, table headings, the report) and the
+#: variant options it accepts (the builder's keywords).
+QUESTIONS = {
+    "2d": {
+        1: ("A-1 model: print pos, vel, theta, omega after steps 0, 10, 20 for "
+            "u = [0.019, 0.023] g with noise off", ()),
+        2: ("A-2 cascaded control: setpoints [1, 1] and [1, 0], with two gain sets",
+            ("setpoint", "gains", "total_time")),
+        3: ("A-3 LQR: setpoints [1, 1] and [1, 0]; R scaled by 0.1 and 10; the Q weight of "
+            "pos/vel against theta/omega changed; theta0 = pi/3 against cascaded control",
+            ("controller", "setpoint", "Q", "R", "theta0", "gains", "total_time")),
+        4: ("A-4 figure-8 tracking; then without a_d; then without a_d and v_d",
+            ("no_ad", "no_vd", "gains", "total_time")),
+        5: ("A-5 polynomial rest-to-rest trajectory with flatness feed-forward, at total_time "
+            "2 pi and 2, against the naive reference and against omega_d = tau_d = 0",
+            ("reference", "feedforward", "total_time", "gains")),
+    },
+    "3d": {
+        1: ("B-1 model: print pos, vel, quaternion, omega after steps 0, 10, 20 for "
+            "u = [0.006, 0.008, 0.010, 0.012] g with noise off", ()),
+        2: ("B-2 cascaded control: setpoint [1, 1, 1] with yaw_d = 0 and yaw_d = "
+            "(t/total_time) pi/3; the spiral with three gain sets and with the yaw ramp",
+            ("task", "yaw", "gains", "total_time")),
+        3: ("B-3 adaptive control: constant disturbance [0.5, 0.5, 1.0] with integral control "
+            "at three K_I (setpoint and spiral); time-variant disturbance [0.5, sin t, "
+            "cos(sqrt(2) t)] with the best K_I and with L1 adaptive control",
+            ("task", "controller", "disturbance", "ki", "A_s", "lpf_alpha", "gains",
+             "total_time")),
+    },
+}
 
-
-def constant_disturbance(t):
-    """d = [0.5, 0.5, 1.0] m/s^2."""
-    return np.broadcast_to(np.array(CONSTANT_DISTURBANCE), np.shape(t) + (3,))
-
-
-def time_variant_disturbance(t):
-    """d(t) = [0.5, sin t, cos(sqrt(2) t)] m/s^2."""
-    t = np.asarray(t, dtype=float)
-    return np.stack([0.5 + 0 * t, np.sin(t), np.cos(math.sqrt(2) * t)], axis=-1)
-
-
-DISTURBANCES = {"none": None, "constant": constant_disturbance, "time": time_variant_disturbance}
-
-
-@dataclass
-class Run:
-    """One simulation of a question.
-
-    ``params`` are what the table and JSON show (the parameters that differ),
-    ``settings`` the vehicle attributes set before the run (gains, weights,
-    initial angle, ...).
-    """
-    question: int
-    variant: str
-    vehicle: str                      # "2d" or "3d"
-    controller: str                   # "cascaded", "lqr", "integral", "l1"
-    trajectory: object
-    total_time: float
-    params: dict = field(default_factory=dict)
-    settings: dict = field(default_factory=dict)
-    disturbance: str = "none"
+@dataclass(frozen=True)
+class Option:
+    """A variant option: the builder keyword it feeds, in the assignment's words."""
+    help: str
+    count: int = 1                # number of values; 0 for a switch
+    names: str = ""               # the values' names, for messages
+    choices: tuple = ()
+    metavar: str = None
 
 
+def variant_options(vehicle):
+    """The variant options of one script's questions (dest -> :class:`Option`)."""
+    gains = " ".join(f"{g:g}" for g in (GAINS_2D if vehicle == "2d" else GAINS_3D)["tuned"])
+    return {
+        "setpoint": Option("setpoint position [x y] (m); default 1 1", 2, "X Y", metavar="X"),
+        "gains": Option("gains K_P K_D K_Ptau K_Dtau (1/s^2, 1/s, 1/s^2, 1/s; hint ranges 1-10 "
+                        f"and 10-200; default {gains})", 4, "KP KD KPtau KDtau", metavar="K"),
+        "Q": Option("LQR state weights, diagonal of Q for [x y vx vy theta omega]; default "
+                    + " ".join(f"{q:g}" for q in LQR_Q), 6, "6 diagonal values", metavar="q"),
+        "R": Option("LQR input weights, diagonal of R for [T/m-g, tau/J]; default "
+                    + " ".join(f"{r:g}" for r in LQR_R), 2, "2 diagonal values", metavar="r"),
+        "theta0": Option("initial angle theta0 (rad, |theta0| < pi/2, e.g. pi/3); the question "
+                         "compares pi/3", metavar="RAD"),
+        "controller": Option("controller", choices=CONTROLLER_NAMES[vehicle]),
+        "no_ad": Option("track the figure-8 without the acceleration feed-forward a_d", 0),
+        "no_vd": Option("track the figure-8 without the velocity reference v_d", 0),
+        "total_time": Option(f"horizon total_time (s), in (0, {MAX_TOTAL_TIME:g}]; default "
+                             f"{'2 pi' if vehicle == '2d' else '3 pi'}", metavar="S"),
+        "reference": Option("poly: degree-8 rest-to-rest polynomial; naive: p = [t/T, 0]",
+                            choices=("poly", "naive")),
+        "feedforward": Option("flat: differential-flatness omega_d, tau_d; zero: omega_d = "
+                              "tau_d = 0", choices=("flat", "zero")),
+        "task": Option("setpoint [1, 1, 1] or the spiral [sin 2t, cos 2t - 1, 0.5 t]",
+                       choices=("setpoint", "spiral")),
+        "yaw": Option("desired yaw: zero, or the ramp (t/total_time) pi/3",
+                      choices=("zero", "ramp")),
+        "ki": Option(f"integral gain K_I (1/s^3): d_hat = K_I * integral of (p - p_d) dt "
+                     f"(default {BEST_KI:g}); a gain K_sum of the sum form (p - p_d summed "
+                     "without dt) is K_I = K_sum / dt = 100 K_sum", metavar="K_I"),
+        "disturbance": Option("none; constant [0.5, 0.5, 1.0]; time [0.5, sin t, "
+                              "cos(sqrt(2) t)] (m/s^2)", choices=tuple(DISTURBANCES)),
+        "A_s": Option("L1 predictor pole a_s < 0 (1/s; A_s = a_s I; default -0.5)",
+                      metavar="A_S"),
+        "lpf_alpha": Option("L1 low-pass coefficient in [0, 1) (default 0.3)", metavar="ALPHA"),
+    }
+
+
+#: Question 1: the constant input (N) whose state is printed after steps 0, 10 and 20.
+PRINTOUT_INPUT = {"2d": np.array([0.019, 0.023]) * 9.81,
+                  "3d": np.array([0.006, 0.008, 0.010, 0.012]) * 9.81}
+PRINTOUT_FIELDS = {"2d": (("pos", "p"), ("vel", "v"), ("theta", "theta"), ("omega", "omega")),
+                   "3d": (("pos", "p"), ("vel", "v"), ("quaternion", "q"), ("omega", "omega"))}
+
+
+def model_printout(vehicle, out=None):
+    """Question 1 as the starter code prints it: 24 asterisks, then the state, three times."""
+    out = out or sys.stdout
+    robot = VEHICLES[vehicle]()
+    robot.sigma_t = robot.sigma_r = 0.0
+    for i in range(21):
+        robot.dynamics(PRINTOUT_INPUT[vehicle])
+        if i % 10 == 0:
+            print("*" * 24, file=out)
+            for label, name in PRINTOUT_FIELDS[vehicle]:
+                print(f"{label}: {getattr(robot, name)}", file=out)
+
+
+# ------------------------------------------------------------------ results
 @dataclass
 class Result:
     run: Run
@@ -103,15 +162,6 @@ def summarize(result):
                    n_diverged=int(result.diverged is not None))
 
 
-def execute_seeds(run, n_seeds, seed=DEFAULT_SEED, noise=True):
-    """``n_seeds`` noisy copies of ``run`` as one batch; metrics as mean and std."""
-    from .batch import batch_metrics, make_batch, simulate_batch
-    batch = make_batch(run, n_seeds, seed)
-    if not noise:
-        batch.sigma_t = batch.sigma_r = 0.0
-    return summarize_copies(run, batch_metrics(run, simulate_batch(run, n_seeds, batch=batch)))
-
-
 def summarize_copies(run, per_copy):
     """The :class:`Summary` of several copies' metrics (``None`` for a diverged copy)."""
     mean, std, n_ok = metrics.aggregate(per_copy)
@@ -122,29 +172,11 @@ def summarize_copies(run, per_copy):
     return Summary(run, mean, std, n, n - n_ok)
 
 
-def make_robot(run, seed, noise=True):
-    """The vehicle of ``run``, reset with ``seed`` and configured by ``run.settings``."""
-    robot = Quadrotor_2D(seed) if run.vehicle == "2d" else Quadrotor(seed)
-    if not noise:
-        robot.sigma_t = robot.sigma_r = 0.0
-    if run.controller in ("integral", "l1"):
-        robot.adaptive = run.controller
-    for name, value in run.settings.items():
-        setattr(robot, name, value)
-    return robot
-
-
-def null_metrics(axes):
-    nothing = {name: None for name in axes}
-    return {"rise_time": dict(nothing), "overshoot_pct": dict(nothing),
-            "rmse": {**nothing, "combined": None}, "energy": None, "saturation": None}
-
-
 def execute(run, seed=DEFAULT_SEED, noise=True):
     """Simulate ``run`` and compute its metrics. Returns a :class:`Result`."""
     robot = make_robot(run, seed, noise)
     log = simulate(robot, CONTROLLERS[run.vehicle, run.controller], run.trajectory,
-                   run.total_time, DISTURBANCES[run.disturbance])
+                   disturbance=DISTURBANCES[run.disturbance])
     axes = AXES[run.vehicle]
     if log.diverged:
         return Result(run, log, null_metrics(axes))
@@ -153,76 +185,40 @@ def execute(run, seed=DEFAULT_SEED, noise=True):
     return Result(run, log, m)
 
 
-def gains_dict(gains):
-    return dict(zip(GAIN_NAMES, (float(g) for g in gains)))
-
-
-def _fmt(values):
-    """'[1, 0.5]': how a vector reads in tables and variant names."""
-    return "[" + ", ".join(f"{v:g}" for v in values) + "]"
-
-
-def _vec(values):
-    """A vector parameter as JSON-friendly floats."""
-    return [float(v) for v in values]
-
-
-def param_text(value):
-    """A parameter as a table cell: vectors as '[6, 4, 150, 25]', numbers with %g."""
-    if isinstance(value, (list, tuple)):
-        return _fmt(value)
-    return f"{value:g}" if isinstance(value, float) else str(value)
-
-
-def slug(text):
-    """A file-name-safe variant name: "setpoint_[1, 0.5]" -> "setpoint_1_0.5"."""
-    out = "".join(c if c.isalnum() or c in ".-" else "_" for c in str(text))
-    return "_".join(part for part in out.split("_") if part)
+def execute_seeds(run, n_seeds, seed=DEFAULT_SEED, noise=True):
+    """``n_seeds`` noisy copies of ``run`` as one batch; metrics as mean and std."""
+    from .batch import batch_metrics, make_batch, simulate_batch
+    batch = make_batch(run, n_seeds, seed)
+    if not noise:
+        batch.sigma_t = batch.sigma_r = 0.0
+    return summarize_copies(run, batch_metrics(run, simulate_batch(run, n_seeds, batch=batch)))
 
 
 # ------------------------------------------------------------------ 2D runs
-def run_2d_cascaded(question, variant, trajectory, gains, total_time, **params):
-    return Run(question, variant, "2d", "cascaded", trajectory, total_time,
-               params={"controller": "cascaded", **params, "gains": _vec(gains)},
-               settings=gains_dict(gains))
+def q2_2d(setpoint=(1.0, 1.0), gains=GAINS_2D["tuned"], total_time=None, name=None):
+    return Run(2, "2d", setpoint=setpoint, gains=gains, total_time=total_time, name=name)
 
 
-def q2_2d(setpoint=(1.0, 1.0), gains=GAINS_2D["tuned"], total_time=2 * math.pi, name=None):
-    variant = name or slug(f"setpoint_{_fmt(setpoint)}_gains_{_fmt(gains)}")
-    return run_2d_cascaded(2, variant, Setpoint(setpoint), gains, total_time,
-                           setpoint=_vec(setpoint))
-
-
-def q3_2d(controller="lqr", setpoint=(1.0, 1.0), Q=LQR_Q, R=LQR_R, theta0=0.0,
-          gains=GAINS_2D["tuned"], total_time=2 * math.pi, name=None):
-    params = {"controller": controller, "setpoint": _vec(setpoint), "theta0": round(theta0, 4)}
-    settings = {"theta": float(theta0)}
+def q3_2d(controller="lqr", setpoint=(1.0, 1.0), Q=None, R=None, theta0=0.0, gains=None,
+          total_time=None, name=None):
     if controller == "lqr":
-        params.update(Q=_vec(Q), R=_vec(R))
-        settings.update(Q_lqr=np.asarray(Q, dtype=float), R_lqr=np.asarray(R, dtype=float))
+        Q, R = Q or LQR_Q, R or LQR_R
     else:
-        params["gains"] = _vec(gains)
-        settings.update(gains_dict(gains))
-    variant = name or slug("_".join(f"{k}_{param_text(v)}" for k, v in params.items()))
-    return Run(3, variant, "2d", controller, Setpoint(setpoint), total_time, params, settings)
+        gains = gains or GAINS_2D["tuned"]
+    return Run(3, "2d", controller, setpoint=setpoint, gains=gains, Q=Q, R=R, theta0=theta0,
+               total_time=total_time, name=name)
 
 
-def q4_2d(no_ad=False, no_vd=False, gains=GAINS_2D["tuned"], total_time=2 * math.pi,
-          name=None):
-    dropped = ("a",) * no_ad + ("v",) * no_vd
-    reference = "full" if not dropped else "without " + " and ".join(f"{x}_d" for x in dropped)
-    trajectory = WithoutTerms(Figure8(), dropped) if dropped else Figure8()
-    variant = name or slug("figure8_" + reference)
-    return run_2d_cascaded(4, variant, trajectory, gains, total_time, reference=reference)
+def q4_2d(no_ad=False, no_vd=False, gains=GAINS_2D["tuned"], total_time=None, name=None):
+    dropped = ("a",) * bool(no_ad) + ("v",) * bool(no_vd)
+    return Run(4, "2d", path="figure8", dropped=dropped, gains=gains, total_time=total_time,
+               name=name)
 
 
 def q5_2d(reference="poly", feedforward="flat", total_time=2 * math.pi,
           gains=GAINS_2D["tuned"], name=None):
-    base = RestToRest(total_time) if reference == "poly" else NaiveLine(total_time)
-    trajectory = FlatFeedforward(base, Quadrotor_2D().g) if feedforward == "flat" else base
-    variant = name or slug(f"{reference}_{feedforward}_T{total_time:.3g}")
-    return run_2d_cascaded(5, variant, trajectory, gains, total_time, reference=reference,
-                           feedforward=feedforward, T=round(total_time, 4))
+    return Run(5, "2d", path=reference, feedforward=feedforward, gains=gains,
+               total_time=total_time, name=name)
 
 
 def all_runs_2d(question):
@@ -252,34 +248,19 @@ def all_runs_2d(question):
 
 
 # ------------------------------------------------------------------ 3D runs
-def _trajectory_3d(task, yaw, total_time):
-    yaw_d = YawRamp(math.pi / 3, total_time) if yaw == "ramp" else 0.0
-    return Setpoint((1.0, 1.0, 1.0), yaw_d) if task == "setpoint" else Spiral(yaw_d)
+def q2_3d(task="setpoint", yaw="zero", gains=GAINS_3D["tuned"], total_time=None, name=None):
+    return Run(2, "3d", path=task, yaw=yaw, gains=gains, total_time=total_time, name=name)
 
 
-def q2_3d(task="setpoint", yaw="zero", gains=GAINS_3D["tuned"], total_time=3 * math.pi,
-          name=None):
-    variant = name or slug(f"{task}_yaw_{yaw}_gains_{_fmt(gains)}")
-    return Run(2, variant, "3d", "cascaded", _trajectory_3d(task, yaw, total_time), total_time,
-               params={"task": task, "yaw": yaw, "gains": _vec(gains)},
-               settings=gains_dict(gains))
-
-
-def q3_3d(task="setpoint", controller="integral", disturbance="constant", ki=BEST_KI,
-          A_s=-0.5, lpf_alpha=0.3, gains=GAINS_3D["tuned"], total_time=3 * math.pi,
-          name=None):
-    params = {"task": task, "disturbance": disturbance, "controller": controller}
-    settings = gains_dict(gains)
-    if controller == "integral":
-        params["K_I"] = ki
-        settings["K_I"] = ki
-    elif controller == "l1":
-        params.update(A_s=A_s, lpf_alpha=lpf_alpha)
-        settings.update(A_s=A_s, lpf_alpha=lpf_alpha)
-    params["gains"] = _vec(gains)
-    variant = name or slug("_".join(f"{k}_{param_text(v)}" for k, v in params.items()))
-    return Run(3, variant, "3d", controller, _trajectory_3d(task, "zero", total_time),
-               total_time, params, settings, disturbance)
+def q3_3d(task="setpoint", controller="integral", disturbance="constant", ki=None, A_s=None,
+          lpf_alpha=None, gains=GAINS_3D["tuned"], total_time=None, name=None):
+    if controller == "integral" and ki is None:
+        ki = BEST_KI
+    if controller == "l1":
+        A_s = L1_DEFAULTS["A_s"] if A_s is None else A_s
+        lpf_alpha = L1_DEFAULTS["lpf_alpha"] if lpf_alpha is None else lpf_alpha
+    return Run(3, "3d", controller, path=task, disturbance=disturbance, K_I=ki, A_s=A_s,
+               lpf_alpha=lpf_alpha, gains=gains, total_time=total_time, name=name)
 
 
 def all_runs_3d(question):
@@ -294,3 +275,15 @@ def all_runs_3d(question):
                 + [q3_3d(task, c, "time", name=f"{task}_time_{c}")
                    for task in ("setpoint", "spiral") for c in ("integral", "l1")])
     raise ValueError(f"question must be 2..3 for quadrotor.py, got {question}")
+
+
+#: The single-run builder of each question (keyword arguments = the variant options).
+BUILDERS = {("2d", 2): q2_2d, ("2d", 3): q3_2d, ("2d", 4): q4_2d, ("2d", 5): q5_2d,
+            ("3d", 2): q2_3d, ("3d", 3): q3_3d}
+
+
+def question_runs(vehicle, question, options=None):
+    """The runs of a question: all of them, or the one the variant ``options`` describe."""
+    if not options:
+        return all_runs_2d(question) if vehicle == "2d" else all_runs_3d(question)
+    return [BUILDERS[vehicle, question](**options)]

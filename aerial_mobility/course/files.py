@@ -40,3 +40,31 @@ def atomic_write(path, text, encoding="utf-8"):
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
+
+
+def check_writable(path):
+    """``ValueError`` saying why ``path`` cannot be written (checked before any work)."""
+    if not str(path):
+        raise ValueError("an empty path")
+    path = Path(path)
+    directory = path.parent if str(path.parent) else Path(".")
+    if path.is_dir():
+        raise ValueError(f"{str(path)!r} is a directory")
+    if not directory.is_dir():
+        raise ValueError(f"directory {str(directory)!r} does not exist")
+    if not os.access(directory, os.W_OK | os.X_OK):
+        raise ValueError(f"directory {str(directory)!r} is not writable")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise ValueError(f"{str(path)!r} is not writable")
+
+
+def check_directory(path):
+    """``ValueError`` unless ``path`` is (or can be made as) a writable directory."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{str(path)!r} exists and is not a directory")
+    parent = path if path.exists() else path.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"{str(parent)!r} is not writable")

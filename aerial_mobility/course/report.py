@@ -16,7 +16,8 @@ from pathlib import Path
 
 from . import experiments as ex
 from . import plotting
-from .cli import QUESTIONS, SCRIPT, model_printout
+from .experiments import QUESTIONS, SCRIPT, model_printout
+from .files import atomic_write
 from .tables import markdown_table, table
 
 ORDER = [("2d", q) for q in (1, 2, 3, 4, 5)] + [("3d", q) for q in (1, 2, 3)]
@@ -57,7 +58,7 @@ def build_report(seeds, out, seed=ex.DEFAULT_SEED, progress=sys.stderr):
             f"[{s.run.variant}]({os.path.relpath(f, out.parent)})"
             for s, f in zip(summaries, figures)), ""]
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text("\n".join(lines), encoding="utf-8")
+    atomic_write(out, "\n".join(lines))
     print(f"report written to {out} ({len(plan)} experiments x {seeds} seeds, "
           f"{time.perf_counter() - started:.1f} s)", file=progress)
     return out

@@ -1,18 +1,16 @@
 """The simulation loop shared by every experiment: reference -> controller ->
-vehicle, logged, with divergence detection.
+vehicle, logged, with divergence detection. The loop knows no vehicle: each
+vehicle says what its log samples (``LOGGED``, ``log_record``) and when its
+state can no longer be simulated (``divergence()``).
 
 A *controller* is a function ``control(robot, ref, k) -> u`` that reads the
 reference samples ``ref`` (a :class:`~aerial_mobility.trajectories.Reference`
 sampled on the whole time grid) at step ``k``; :data:`CONTROLLERS` lists the
 ones of the assignment.
 """
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
-
-from ..math_utils import R_to_euler_rpy, quat_to_R
-from ..quadrotor_2d import Quadrotor_2D
 
 
 # --------------------------------------------------------------- controllers
@@ -41,10 +39,6 @@ CONTROLLERS = {
 }
 
 
-class Diverged(Exception):
-    """The state became non-finite or the vehicle flipped over."""
-
-
 @dataclass
 class RunLog:
     """Samples of one run: ``t[k]`` and the state *before* step k, the force
@@ -54,31 +48,13 @@ class RunLog:
     v: np.ndarray
     attitude: np.ndarray       # 2D: theta (N,); 3D: roll, pitch, yaw (N, 3)
     omega: np.ndarray          # 2D: (N,); 3D: body rates (N, 3)
-    quaternion: np.ndarray     # 3D: (N, 4); 2D: None
     u: np.ndarray              # applied (clipped) rotor forces (N, k)
     u_cmd: np.ndarray          # commanded rotor forces (N, k)
     ref: object                # Reference sampled on t
+    d: np.ndarray = None       # 3D disturbance acceleration (N, 3), None without one
+    quaternion: np.ndarray = None   # 3D: (N, 4)
     d_hat: np.ndarray = None   # 3D disturbance estimate (N, 3)
     diverged: str = None       # message, when the run stopped early
-    extra: dict = field(default_factory=dict)
-
-
-def check_state(robot):
-    """Raise :class:`Diverged` naming the quantity when the state is unusable."""
-    planar = isinstance(robot, Quadrotor_2D)
-    values = (("p", robot.p), ("v", robot.v), ("theta" if planar else "q",
-                                                robot.theta if planar else robot.q),
-              ("omega", robot.omega))
-    # one sum per step is enough to see a NaN or inf (a Python sum of the components is
-    # the cheapest on these small arrays); the names are needed only then
-    if not math.isfinite(sum(sum(np.ravel(value).tolist()) for _, value in values)):
-        name = next(name for name, value in values if not np.all(np.isfinite(value)))
-        raise Diverged(f"{name} is not finite")
-    if planar:
-        if abs(robot.theta) > math.pi / 2:
-            raise Diverged(f"flipped over: |theta| = {abs(robot.theta):.3g} rad > pi/2")
-    elif robot.R[2, 2] < 0:
-        raise Diverged(f"flipped over: body z points down (R[2,2] = {robot.R[2, 2]:.3g})")
 
 
 def sample_reference(trajectory, disturbance, t):
@@ -91,15 +67,18 @@ def sample_reference(trajectory, disturbance, t):
     return ref, d
 
 
-def simulate(robot, control, trajectory, total_time, disturbance=None):
-    """Run ``total_step = int(total_time/dt + 1)`` steps from the robot's current state.
+def simulate(robot, control, trajectory, total_time=None, disturbance=None):
+    """Run ``robot.total_step`` steps from the robot's current state.
 
     Parameters
     ----------
     robot : Quadrotor_2D or Quadrotor
+        Its ``LOGGED`` attributes are sampled before every step; its
+        ``divergence()`` is asked after every step.
     control : callable ``(robot, ref, k) -> u``
     trajectory : object with ``update(t)`` (vectorised over t)
-    total_time : float (s)
+    total_time : float, s, optional
+        Sets ``robot.total_time`` first (checked by the vehicle).
     disturbance : callable ``t -> (N, 3)`` or None (3D only), set in ``robot.d``
 
     Returns
@@ -108,45 +87,33 @@ def simulate(robot, control, trajectory, total_time, disturbance=None):
         Truncated at the failing step, with ``diverged`` set, if the state
         becomes non-finite or the vehicle flips.
     """
-    n = int(total_time / robot.dt + 1)
+    if total_time is not None:
+        robot.total_time = total_time
+    n = robot.total_step
     t = robot.t + np.arange(n) * robot.dt
-    planar = isinstance(robot, Quadrotor_2D)
     ref, d = sample_reference(trajectory, disturbance, t)
-
-    dim, n_u = (2, 2) if planar else (3, 4)
-    p, v = np.empty((n, dim)), np.empty((n, dim))
-    att = np.empty(n) if planar else np.empty((n, 3))
-    om = np.empty(n) if planar else np.empty((n, 3))
-    quat = None if planar else np.empty((n, 4))
-    d_hat = None if planar else np.empty((n, 3))
-    u, u_cmd = np.empty((n, n_u)), np.empty((n, n_u))
+    samples = {name: np.empty((n,) + np.shape(getattr(robot, name))) for name in robot.LOGGED}
+    u = np.empty((n,) + np.shape(robot.u))
+    u_cmd = np.empty_like(u)
     message = None
     for k in range(n):
-        p[k], v[k], om[k] = robot.p, robot.v, robot.omega
-        if planar:
-            att[k] = robot.theta
-        else:
-            quat[k] = robot.q
-            if d is not None:
-                robot.d = d[k]
+        for name, log in samples.items():
+            log[k] = getattr(robot, name)
+        if d is not None:
+            robot.d = d[k]
         u_cmd[k] = control(robot, ref, k)
         robot.dynamics(u_cmd[k])
         u[k] = robot.u
-        if not planar:
-            d_hat[k] = robot.d_hat
-        try:
-            check_state(robot)
-        except Diverged as exc:
-            message = f"diverged at step {k + 1} (t = {robot.t:.2f} s): {exc}"
+        problem = robot.divergence()
+        if problem:
+            message = f"diverged at step {k + 1} (t = {robot.t:.2f} s): {problem}"
             n = k + 1
             break
-    if not planar:
-        att[:n] = R_to_euler_rpy(quat_to_R(quat[:n]))
-        d_hat = d_hat[:n]
     cut = slice(0, n)
     for name in ("p", "v", "a", "j", "s", "omega_d", "tau_d", "yaw"):
         value = getattr(ref, name)
         if isinstance(value, np.ndarray) and value.shape[:1] == t.shape:
             setattr(ref, name, value[cut])
-    return RunLog(t[cut], p[cut], v[cut], att[cut], om[cut], None if planar else quat[cut],
-                  u[cut], u_cmd[cut], ref, d_hat, message)
+    record = type(robot).log_record({name: log[cut] for name, log in samples.items()})
+    return RunLog(t=t[cut], u=u[cut], u_cmd=u_cmd[cut], ref=ref,
+                  d=None if d is None else d[cut], diverged=message, **record)

@@ -5,11 +5,13 @@ simulates 10 x 10 x 10 copies together, draws a heat map of the mean metric and
 prints the best cell with mean ± std.
 """
 import warnings
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
 from .batch import batch_metrics, make_batch, simulate_batch
+from .experiments import summarize_copies
+from .runs import GAIN_NAMES
 
 MAX_COPIES = 20000
 
@@ -38,6 +40,30 @@ def parse_axis(text, allowed):
     if count < 1:
         raise ValueError(f"COUNT must be at least 1, got {text!r}")
     return Axis(name, np.linspace(start, stop, count))
+
+
+def check_sweep(run, texts, n_seeds):
+    """The grid axes of ``texts`` (``NAME=START:STOP:COUNT``) for ``run``; ``ValueError``
+    naming the fault (a gain the run's controller has not, too many copies, ...)."""
+    if len(texts) > 2:
+        raise ValueError(f"one or two gains, got {len(texts)}")
+    allowed = GAIN_NAMES + (("K_I",) if run.vehicle == "3d" else ())
+    counts = []
+    for text in texts:                         # the counts first: nothing big is built
+        count = text.rpartition(":")[2]
+        counts.append(int(count) if count.strip().isdigit() else 1)
+    copies = int(np.prod(counts, dtype=float)) * n_seeds
+    if copies > MAX_COPIES:
+        raise ValueError(f"{copies} copies (cells x seeds) is more than {MAX_COPIES}")
+    axes = [parse_axis(text, allowed) for text in texts]
+    names = [a.name for a in axes]
+    if len(set(names)) != len(names):
+        raise ValueError("the two gains must differ")
+    if run.controller == "lqr":
+        raise ValueError("gains apply to --controller cascaded, not lqr")
+    if "K_I" in names and run.controller != "integral":
+        raise ValueError("K_I applies to question 3 with --controller integral")
+    return axes
 
 
 def cell_value(m, metric):
@@ -73,7 +99,6 @@ class SweepResult:
 
 def run_sweep(run, axes, n_seeds, seed, metric):
     """Simulate the grid of ``axes`` x ``n_seeds`` copies of ``run`` as one batch."""
-    from .experiments import GAIN_NAMES, slug, summarize_copies
     shape = tuple(len(a.values) for a in axes)
     grids = np.meshgrid(*[a.values for a in axes], indexing="ij")
     gains = {a.name: np.repeat(g.ravel(), n_seeds) for a, g in zip(axes, grids)}
@@ -85,14 +110,7 @@ def run_sweep(run, axes, n_seeds, seed, metric):
     for cell, index in enumerate(np.ndindex(shape)):
         copies = per_copy[cell * n_seeds:(cell + 1) * n_seeds]
         values[index] = [np.nan if v is None else v for v in (cell_value(m, metric) for m in copies)]
-        cell_gains = {a.name: float(a.values[i]) for a, i in zip(axes, index)}
-        params = {**run.params, **cell_gains}
-        if "gains" in params:                       # keep the gains list consistent
-            params["gains"] = [cell_gains.get(name, g) for name, g in zip(GAIN_NAMES,
-                                                                          params["gains"])]
-        cell_run = replace(run, params=params,
-                           variant=slug(run.variant + "_" + "_".join(
-                               f"{k}_{v:g}" for k, v in cell_gains.items())))
+        cell_run = run.with_gains(**{a.name: float(a.values[i]) for a, i in zip(axes, index)})
         summaries.append(summarize_copies(cell_run, copies))
     diverged = np.array([s.n_diverged for s in summaries]).reshape(shape)
     with warnings.catch_warnings():

@@ -4,7 +4,7 @@ as aligned text for the terminal and as Markdown for the report.
 A row shows a metric as a number, as ``mean ± std`` over seeds, or as '—' where it
 does not apply (an axis without a step) or the run diverged.
 """
-from .experiments import AXES, param_text
+from .runs import AXES, param_text
 
 
 def _cell(mean, std=None, fmt="{:.3g}", scale=1.0):

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..math_utils import quat_to_R
+from .files import atomic_write
 from .plotting import FIGURE_DIR
 
 VEHICLE_SCALE = 5.0
@@ -272,43 +273,60 @@ def snapshot_paths(results, times, directory=FIGURE_DIR):
 
 
 # ---------------------------------------------------------------- front end
-def present(results, args, out, err):
-    """Animate ``results`` in meshcat as the command-line options ask.
+def present(results, html=None, snapshots=(), wait=True, out=None, err=None):
+    """Animate ``results`` in meshcat; optionally export HTML and take snapshots.
 
-    Returns False when a requested output (HTML, snapshots) could not be made.
+    Parameters
+    ----------
+    results : list of experiments.Result
+        The runs of one question (one vehicle), drawn together.
+    html : str or Path, optional
+        Write the animation as one offline HTML file there.
+    snapshots : sequence of float, s
+        Simulated times of PNG screenshots (saved under ``figures/``; needs Chromium).
+    wait : bool
+        Keep the server up until Enter (only on a terminal).
+    out, err : text streams (default stdout, stderr)
+
+    Returns
+    -------
+    bool
+        False when a requested output (HTML, snapshots) could not be made.
     """
+    import sys
+    out, err = out or sys.stdout, err or sys.stderr
     shown = [r for r in results if len(r.log.t) > 0]
     if not shown:
         return True
     try:
         with session() as vis:
-            return _present(vis, shown, args, out, err)
+            return _present(vis, shown, html, tuple(snapshots), wait, out, err)
     except VisualizerUnavailable as exc:
         print(f"meshcat could not start ({exc}); continuing without animation", file=err)
-        return not (args.html or args.snapshots)
+        return not (html or snapshots)
 
 
-def _present(vis, results, args, out, err):
+def _present(vis, results, html_path, snapshots, wait, out, err):
     duration = build_scene(vis, results)
     print(f"\nmeshcat: open {vis.url()} to watch the animation ({duration:.1f} s at real "
           "time; replay with 'reset' and 'play' under Animations; each run can be hidden "
           "under Scene > runs)", file=out)
     ok = True
-    html = offline_html(vis) if (args.html or args.snapshots) else None
-    if args.html:
-        Path(args.html).write_text(html, encoding="utf-8")
-        print(f"meshcat: standalone HTML written to {args.html}", file=out)
-    if args.snapshots:
+    html = offline_html(vis) if (html_path or snapshots) else None
+    if html_path:
+        atomic_write(html_path, html)
+        print(f"meshcat: standalone HTML written to {html_path}", file=out)
+    if snapshots:
         try:
-            paths = snapshot_paths(results, args.snapshots)
+            paths = snapshot_paths(results, snapshots)
             paths[0].parent.mkdir(parents=True, exist_ok=True)
-            for t, path in zip(args.snapshots, paths):
+            for t, path in zip(snapshots, paths):
                 snapshot(html, t, path)
             print("meshcat: snapshots " + ", ".join(str(p) for p in paths), file=out)
         except (FileNotFoundError, RuntimeError, subprocess.TimeoutExpired) as exc:
             print(f"--snapshots failed: {exc}", file=err)
             ok = False
-    if not args.no_wait:
+    if wait:
         wait_for_enter(out)
     return ok
 

@@ -16,6 +16,6 @@ def test_report_has_every_question_in_order(tmp_path):
         for r in ex.all_runs_2d(q):
             assert f"| {r.variant} |" in text
     links = re.findall(r"\]\((report/[^)]+\.png)\)", text)
-    assert len(links) == 36
+    assert len(links) == 37
     assert all((tmp_path / link).exists() for link in links)
     assert "0.31243824161106704" in text                  # the 2D printout is included

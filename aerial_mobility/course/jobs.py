@@ -1,0 +1,133 @@
+"""The scripts' jobs: question 1's printout, a question's runs, the runs over seeds, a sweep.
+
+Each job takes plain arguments (runs, seeds, an :class:`Outputs`) and returns
+the exit status; the command line (:mod:`aerial_mobility.course.cli`) only
+parses the options and calls one of them, and the report uses the same
+functions below (:func:`~aerial_mobility.course.experiments.execute` ...).
+
+Exit status: 0 all runs finished; 1 a run could not be made or a requested
+output failed; 2 a command-line mistake; 3 at least one run diverged (its row
+says so, the others still ran); 130 interrupted with Ctrl-C.
+"""
+import json
+import math
+import sys
+from dataclasses import dataclass
+
+from . import experiments as ex
+from .files import atomic_write
+from .tables import table, text_table
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+
+
+@dataclass
+class Outputs:
+    """What a job writes besides the table: JSON, figures, the meshcat viewer."""
+    json: str = None              # path of the JSON file, or None
+    plot: bool = True             # save the figures under figures/
+    show: bool = False            # also open them in a window (only with a display)
+    vis: bool = True              # animate in meshcat
+    html: str = None              # path of the offline HTML export, or None
+    snapshots: tuple = ()         # simulated times (s) of PNG screenshots
+    wait: bool = True             # keep the viewer up until Enter
+
+
+def strict(value):
+    """``value`` with every non-finite float replaced by None (JSON has no inf or NaN)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: strict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict(v) for v in value]
+    return value
+
+
+def write_json(path, summaries):
+    """Every summary's JSON entry, strict JSON, written atomically."""
+    text = json.dumps(strict([s.as_json() for s in summaries]), indent=2, allow_nan=False)
+    atomic_write(path, text + "\n")
+
+
+def printout(vehicle, out=None):
+    """Question 1: the model's state after steps 0, 10, 20 of a constant input."""
+    ex.model_printout(vehicle, out or sys.stdout)
+    return EXIT_OK
+
+
+def run_question(vehicle, question, runs, seed, noise, outputs, out=None, err=None):
+    """Simulate ``runs`` with ``seed``; print the table; write what ``outputs`` asks."""
+    results = [ex.execute(run, seed=seed, noise=noise) for run in runs]
+    how = f"noise on, seed {seed}" if noise else "noise off"
+    return _finish(vehicle, question, [ex.summarize(r) for r in results], results, how,
+                   outputs, out or sys.stdout, err or sys.stderr)
+
+
+def run_seeds(vehicle, question, runs, n_seeds, seed, noise, outputs, out=None, err=None):
+    """Each run over ``n_seeds`` seeds as one batch: the table shows mean ± std.
+
+    The figures and the viewer show the single runs with ``seed``, simulated only
+    when something draws them.
+    """
+    drawn = outputs.plot or outputs.vis
+    results = [ex.execute(run, seed=seed, noise=noise) for run in runs] if drawn else []
+    summaries = [ex.execute_seeds(run, n_seeds, seed, noise) for run in runs]
+    how = f"noise on, {n_seeds} seeds from {seed}, mean ± std" if noise else "noise off"
+    return _finish(vehicle, question, summaries, results, how, outputs,
+                   out or sys.stdout, err or sys.stderr)
+
+
+def _finish(vehicle, question, summaries, results, how, outputs, out, err):
+    script = ex.SCRIPT[vehicle]
+    for s in summaries:
+        if s.diverged or s.n_diverged:
+            detail = s.diverged if s.n_seeds == 1 else f"{s.n_diverged} of {s.n_seeds} seeds diverged"
+            print(f"{script}: run {s.run.variant}: {detail}", file=err)
+    title = ex.QUESTIONS[vehicle][question][0]
+    print(f"{script} question {question}: {title} ({how})\n", file=out)
+    print(text_table(*table(summaries, vehicle)), file=out)
+    if outputs.json:
+        write_json(outputs.json, summaries)
+        print(f"\nJSON written to {outputs.json}", file=out)
+    if outputs.plot:
+        from . import plotting
+        paths = [plotting.plot_run(r) for r in results]
+        print(f"\nfigures: {', '.join(str(p) for p in paths)}", file=out)
+        if outputs.show and plotting.display_available():
+            plotting.show()
+    shown = True
+    if outputs.vis:
+        from . import visualize
+        shown = visualize.present(results, html=outputs.html, snapshots=outputs.snapshots,
+                                  wait=outputs.wait, out=out, err=err)
+    if any(s.diverged or s.n_diverged for s in summaries):
+        return EXIT_DIVERGED
+    return EXIT_OK if shown else EXIT_FAILED
+
+
+def run_sweep(vehicle, question, run, axes, n_seeds, seed, noise, metric, outputs, out=None,
+              err=None):
+    """A grid of one or two gains over ``n_seeds`` seeds per cell, as one batch."""
+    from . import sweep
+    out, err = out or sys.stdout, err or sys.stderr
+    script = ex.SCRIPT[vehicle]
+    if not noise:
+        print("note: --no-noise with a sweep: every seed gives the same numbers", file=err)
+    result = sweep.run_sweep(run, axes, n_seeds, seed, metric)
+    print(f"{script} question {question}, {run.variant}: sweep of "
+          + " x ".join(f"{a.name} ({len(a.values)} values)" for a in result.axes)
+          + f", {n_seeds} seeds per cell, {metric}", file=out)
+    unit = {"rmse": "m", "rise_time": "s", "overshoot": "%"}[metric]
+    print(sweep.describe_best(result, unit), file=out)
+    if result.diverged.any():
+        print(f"{script}: {int(result.diverged.sum())} of {result.diverged.size * n_seeds} "
+              f"copies diverged ({int((result.diverged == n_seeds).sum())} cells entirely)",
+              file=err)
+    if outputs.plot:
+        from . import plotting
+        print(f"heat map: {plotting.plot_sweep(result, run)}", file=out)
+    if outputs.json:                 # one entry per cell, like the runs of a question
+        write_json(outputs.json, result.summaries)
+        print(f"JSON written to {outputs.json}", file=out)
+    return EXIT_DIVERGED if result.diverged.any() else EXIT_OK
