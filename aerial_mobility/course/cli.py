@@ -6,7 +6,6 @@ option that carried it (one line on stderr, exit status 2). Then one job of
 :mod:`~aerial_mobility.course.jobs` runs: the printout, the runs, the seeds or a sweep.
 """
 import argparse
-import re
 import sys
 import traceback
 from pathlib import Path
@@ -14,6 +13,7 @@ from pathlib import Path
 from . import experiments as ex
 from . import files, jobs, runs, sweep
 from .jobs import EXIT_DIVERGED, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE  # noqa: F401
+from .jobs import OneLineParser
 from ..validation import InvalidValue, number
 
 #: The option that carries each value the model may refuse.
@@ -22,17 +22,6 @@ FLAG_OF = {"K_P": "--gains", "K_D": "--gains", "K_Ptau": "--gains", "K_Dtau": "-
            "Q_lqr": "--Q", "R_lqr": "--R", "Q_lqr/R_lqr": "--Q/--R", "theta0": "--theta0",
            "theta": "--theta0", "K_I": "--ki", "A_s": "--As", "lpf_alpha": "--lpf-alpha",
            "total_time": "--total-time", "controller": "--controller"}
-
-
-class OneLineParser(argparse.ArgumentParser):
-    """argparse, but an error is one line on stderr (plus the --help hint) and exit 2;
-    ``-1e-3`` is a number, not an option."""
-    def __init__(self, *args, **kwargs):
-        super().__init__(*args, **kwargs)
-        self._negative_number_matcher = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|pi)")
-
-    def error(self, message):
-        self.exit(jobs.EXIT_USAGE, f"{self.prog}: error: {message} (see --help)\n")
 
 
 def _number(text):
@@ -126,7 +115,8 @@ def translate(parser, vehicle, args):
         if broken:
             parser.error(f"argument {option}: {why}")
     try:
-        todo = ex.question_runs(vehicle, args.question, options) if args.question > 1 else []
+        todo = (ex.question_runs(vehicle, args.question, options, single=bool(args.sweep))
+                if args.question > 1 else [])
         for run in todo:
             runs.make_robot(run)                # the vehicle checks the values it owns
     except InvalidValue as exc:
@@ -141,6 +131,11 @@ def translate(parser, vehicle, args):
             path is None or files.check_writable(path)
         except ValueError as exc:
             parser.error(f"argument {option}: cannot write there: {exc}")
+    if args.question > 1:
+        try:
+            files.check_backend()               # before matplotlib reads MPLBACKEND
+        except ValueError as exc:
+            parser.error(str(exc))
     if not args.no_plot and args.question > 1:
         from .plotting import FIGURE_DIR
         try:
@@ -149,7 +144,8 @@ def translate(parser, vehicle, args):
             parser.error(f"the figures cannot be saved under {FIGURE_DIR}/ ({exc}); use --no-plot")
     if args.sweep:
         try:
-            args.sweep_axes = sweep.check_sweep(todo[0], args.sweep, args.seeds or 1)
+            args.sweep_axes, args.sweep_metric = sweep.check_sweep(
+                todo[0], args.sweep, args.seeds or 1, args.sweep_metric)
         except ValueError as exc:
             parser.error(f"argument --sweep: {exc}")
     return todo
@@ -171,10 +167,9 @@ def main(vehicle, argv=None):
         if args.question == 1:
             status = jobs.printout(vehicle)
         elif args.sweep:
-            metric = args.sweep_metric or ("rmse" if todo[0].trajectory.step_target is None
-                                           or todo[0].question == 5 else "rise_time")
             status = jobs.run_sweep(vehicle, args.question, todo[0], args.sweep_axes,
-                                    args.seeds or 1, args.seed, noise, metric, outputs)
+                                    args.seeds or 1, args.seed, noise, args.sweep_metric,
+                                    outputs)
         elif args.seeds:
             status = jobs.run_seeds(vehicle, args.question, todo, args.seeds, args.seed, noise,
                                     outputs)
@@ -190,8 +185,8 @@ def main(vehicle, argv=None):
     except BrokenPipeError:                     # e.g. `python 2d.py 2 | head -1`
         sys.stdout = None                       # nothing more to write (and no flush error)
     except OSError as exc:                      # a full disk, stdout on /dev/full, ...
-        print(f"{script}: cannot write {exc.filename or 'the output'}: {exc.strerror}",
-              file=sys.stderr)
+        print(f"{script}: cannot write {exc.filename or 'to standard output'}: "
+              f"{exc.strerror or exc}", file=sys.stderr)
     return jobs.EXIT_FAILED
 
 

@@ -282,8 +282,9 @@ BUILDERS = {("2d", 2): q2_2d, ("2d", 3): q3_2d, ("2d", 4): q4_2d, ("2d", 5): q5_
             ("3d", 2): q2_3d, ("3d", 3): q3_3d}
 
 
-def question_runs(vehicle, question, options=None):
-    """The runs of a question: all of them, or the one the variant ``options`` describe."""
-    if not options:
+def question_runs(vehicle, question, options=None, single=False):
+    """The runs of a question: all of them, or the one the variant ``options`` describe
+    (``single``: that one even without options, e.g. the base run of a sweep)."""
+    if not options and not single:
         return all_runs_2d(question) if vehicle == "2d" else all_runs_3d(question)
     return [BUILDERS[vehicle, question](**options)]

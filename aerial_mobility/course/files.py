@@ -15,21 +15,32 @@ from pathlib import Path
 def atomic_path(path):
     """Yield a temporary path next to ``path``; on success it replaces ``path``.
 
-    On any exception the temporary file is removed and ``path`` is untouched::
+    On any exception the temporary file is removed and ``path`` is untouched. A
+    ``path`` that exists and is not a regular file (a device such as /dev/null, a
+    FIFO) is written directly, never replaced::
 
         with atomic_path("figures/a.png") as tmp:
             fig.savefig(tmp)
     """
     path = Path(path)
+    if path.exists() and not path.is_file():     # /dev/null, /dev/stdout, a FIFO: never
+        try:                                     # replace those, write to them directly
+            yield path
+        except OSError as exc:
+            exc.filename = str(path)
+            raise
+        return
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix or ".tmp",
                                dir=path.parent if str(path.parent) else ".")
     os.close(fd)
     try:
         yield Path(tmp)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(exc, OSError):
+            exc.filename = str(path)            # the message names the file, not the temp
         raise
 
 
@@ -68,3 +79,19 @@ def check_directory(path):
         parent = parent.parent
     if not os.access(parent, os.W_OK | os.X_OK):
         raise ValueError(f"{str(parent)!r} is not writable")
+
+
+def check_backend():
+    """``ValueError`` if ``MPLBACKEND`` names no matplotlib backend (matplotlib would
+    fail with a traceback the moment it is imported)."""
+    name = os.environ.pop("MPLBACKEND", None)
+    try:
+        import matplotlib.rcsetup
+        if name is not None:
+            matplotlib.rcsetup.validate_backend(name)
+    except ValueError:
+        raise ValueError(f"MPLBACKEND={name!r} is not a matplotlib backend (unset it, or "
+                         "use e.g. MPLBACKEND=Agg)") from None
+    finally:
+        if name is not None:
+            os.environ["MPLBACKEND"] = name

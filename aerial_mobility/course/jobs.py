@@ -9,8 +9,10 @@ Exit status: 0 all runs finished; 1 a run could not be made or a requested
 output failed; 2 a command-line mistake; 3 at least one run diverged (its row
 says so, the others still ran); 130 interrupted with Ctrl-C.
 """
+import argparse
 import json
 import math
+import re
 import sys
 from dataclasses import dataclass
 
@@ -19,6 +21,17 @@ from .files import atomic_write
 from .tables import table, text_table
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, but an error is one line on stderr (plus the --help hint) and exit 2;
+    ``-1e-3`` is a number, not an option."""
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|pi)")
+
+    def error(self, message):
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see --help)\n")
 
 
 @dataclass

@@ -7,26 +7,45 @@ each run's metrics are mean ± std over ``--seeds`` noisy copies simulated as
 one batch, and each run's figure (from the single run with seed 0) is saved
 under ``figures/report/`` and linked. Progress goes to stderr.
 """
-import argparse
 import io
 import os
+import shutil
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 from . import experiments as ex
-from . import plotting
+from . import files, plotting
 from .experiments import QUESTIONS, SCRIPT, model_printout
 from .files import atomic_write
+from .jobs import OneLineParser
 from .tables import markdown_table, table
 
 ORDER = [("2d", q) for q in (1, 2, 3, 4, 5)] + [("3d", q) for q in (1, 2, 3)]
 
 
 def build_report(seeds, out, seed=ex.DEFAULT_SEED, progress=sys.stderr):
+    """Run everything and write ``out`` and its figures (``<out's folder>/report/``).
+
+    The figures go to a temporary folder next to ``report/`` that replaces it only
+    when everything is done: an interrupted or failed report leaves the previous
+    one (or none), never half of one.
+    """
     plotting.use_backend(show=False)
     out = Path(out)
-    figure_dir = out.parent / "report"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    final_dir = out.parent / "report"
+    figure_dir = Path(tempfile.mkdtemp(prefix=".report-", dir=out.parent))
+    try:
+        path = _build(seeds, out, seed, progress, figure_dir, final_dir)
+    except BaseException:
+        shutil.rmtree(figure_dir, ignore_errors=True)
+        raise
+    return path
+
+
+def _build(seeds, out, seed, progress, figure_dir, final_dir):
     plan = [(vehicle, q, run) for vehicle, q in ORDER if q > 1
             for run in (ex.all_runs_2d(q) if vehicle == "2d" else ex.all_runs_3d(q))]
     lines = ["# aerial_mobility: the assignment's experiments", "",
@@ -55,9 +74,11 @@ def build_report(seeds, out, seed=ex.DEFAULT_SEED, progress=sys.stderr):
             figures.append(plotting.plot_run(ex.execute(run, seed=seed), figure_dir))
         lines += [markdown_table(*table(summaries, vehicle)), ""]
         lines += ["Figures: " + ", ".join(
-            f"[{s.run.variant}]({os.path.relpath(f, out.parent)})"
+            f"[{s.run.variant}]({os.path.relpath(final_dir / f.name, out.parent)})"
             for s, f in zip(summaries, figures)), ""]
-    out.parent.mkdir(parents=True, exist_ok=True)
+    if final_dir.exists():
+        shutil.rmtree(final_dir)
+    figure_dir.rename(final_dir)
     atomic_write(out, "\n".join(lines))
     print(f"report written to {out} ({len(plan)} experiments x {seeds} seeds, "
           f"{time.perf_counter() - started:.1f} s)", file=progress)
@@ -65,7 +86,7 @@ def build_report(seeds, out, seed=ex.DEFAULT_SEED, progress=sys.stderr):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m aerial_mobility.course.report",
+    parser = OneLineParser(prog="python -m aerial_mobility.course.report",
                                      description=__doc__.strip().splitlines()[0])
     parser.add_argument("--seeds", type=int, default=20, help="noisy runs per experiment (20)")
     parser.add_argument("--seed", type=int, default=ex.DEFAULT_SEED, help="first seed (0)")
@@ -75,7 +96,21 @@ def main(argv=None):
         parser.error(f"argument --seeds: expected 1..1000, got {args.seeds}")
     if args.seed < 0:
         parser.error(f"argument --seed: expected a non-negative integer, got {args.seed}")
-    build_report(args.seeds, args.out, args.seed)
+    try:                                     # the paths first: not after the whole run
+        files.check_writable(args.out)
+        files.check_directory(Path(args.out).parent / "report")
+        files.check_backend()
+    except ValueError as exc:
+        parser.error(f"argument --out: {exc}")
+    try:
+        build_report(args.seeds, args.out, args.seed)
+    except KeyboardInterrupt:
+        print("report: interrupted (nothing written)", file=sys.stderr)
+        return 130
+    except OSError as exc:
+        print(f"report: cannot write {exc.filename or args.out}: {exc.strerror or exc}",
+              file=sys.stderr)
+        return 1
     return 0
 
 

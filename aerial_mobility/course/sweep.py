@@ -42,9 +42,18 @@ def parse_axis(text, allowed):
     return Axis(name, np.linspace(start, stop, count))
 
 
-def check_sweep(run, texts, n_seeds):
-    """The grid axes of ``texts`` (``NAME=START:STOP:COUNT``) for ``run``; ``ValueError``
-    naming the fault (a gain the run's controller has not, too many copies, ...)."""
+def check_sweep(run, texts, n_seeds, metric=None):
+    """The grid axes of ``texts`` (``NAME=START:STOP:COUNT``) and the metric for ``run``.
+
+    ``metric`` defaults to rise time for setpoints and RMSE for trajectories.
+    ``ValueError`` naming the fault (a gain the run's controller has not, too many
+    copies, a metric the run does not define, ...). Returns ``(axes, metric)``.
+    """
+    stepped = run.trajectory.step_target is not None and run.question != 5
+    metric = metric or ("rise_time" if stepped else "rmse")
+    if metric != "rmse" and run.trajectory.step_target is None:
+        raise ValueError(f"{metric} needs a step (a setpoint); this run tracks a trajectory: "
+                         "use --sweep-metric rmse")
     if len(texts) > 2:
         raise ValueError(f"one or two gains, got {len(texts)}")
     allowed = GAIN_NAMES + (("K_I",) if run.vehicle == "3d" else ())
@@ -63,7 +72,7 @@ def check_sweep(run, texts, n_seeds):
         raise ValueError("gains apply to --controller cascaded, not lqr")
     if "K_I" in names and run.controller != "integral":
         raise ValueError("K_I applies to question 3 with --controller integral")
-    return axes
+    return axes, metric
 
 
 def cell_value(m, metric):
