@@ -108,7 +108,8 @@ def _parameter_words(run, omit=()):
     """The parameters of ``run.params`` in words, in the order they are stored."""
     words = []
     for key, value in run.params.items():
-        if key in ("controller", "setpoint", "task", "reference") or key in GAIN_NAMES:
+        if (key in ("controller", "setpoint", "task", "reference", "total_time")
+                or key in GAIN_NAMES):
             continue          # in the controller / trajectory words, or part of 'gains'
         if key == "gains":
             shown = [f"{name}={_num(g)}" for name, g in zip(GAIN_NAMES, value) if name not in omit]
