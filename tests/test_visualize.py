@@ -103,6 +103,32 @@ def test_three_snapshots_differ_and_show_the_vehicle(html, tmp_path):
     assert orange_counts[0] < orange_counts[2]
 
 
+@pytest.mark.B2
+def test_camera_fit_keeps_every_path_point_in_the_frame_and_fills_it():
+    """Without Chromium too: seen through the fitted camera (a pinhole with meshcat's 75 deg
+    vertical field of view, 4:3), every flown and desired point of question 2 lies inside the
+    frame, and the paths fill it (the frame is not much larger than needed)."""
+    results = [ex.execute(run, noise=False) for run in (ex.q2_3d("setpoint", total_time=4.0),
+                                                         ex.q2_3d("spiral"))]
+    points = vz.scene_points(results, planar=False)
+    assert points[:, 2].max() > 4.5                      # the spiral's top is in the set
+    direction = np.array(vz.VIEW_3D) / np.linalg.norm(vz.VIEW_3D)
+    target, d = vz.fit_view(points, direction, pad=0.0)
+    camera = target + d * direction
+    forward = -direction
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    rel = points - camera
+    depth = rel @ forward
+    assert depth.min() > 0                               # all in front of the camera
+    tan_v = np.tan(np.radians(75.0) / 2)
+    x, y = (rel @ right) / depth / (tan_v * 4 / 3), (rel @ up) / depth / tan_v   # -1..1 = frame
+    assert np.abs(x).max() < 1 and np.abs(y).max() < 1
+    assert max(np.abs(x).max(), np.abs(y).max()) > 0.85
+    assert abs(y.max() + y.min()) < 0.05                 # centred vertically
+
+
 def orange_pixels(img):
     """Mask of the first run's colour (0xff6a00, shaded by the lights) in an RGB image."""
     r, g, b = img[..., 0], img[..., 1], img[..., 2]

@@ -196,8 +196,7 @@ def camera_distance(points, target, direction, pad=VEHICLE_RADIUS, fov=CAMERA_FO
     tan_v = np.tan(np.radians(fov) / 2) / margin
     tan_h = tan_v * aspect
     q = np.asarray(points, dtype=float) - target
-    need = (q @ w + np.maximum((np.abs(q @ right) + pad) / tan_h,
-                                     (np.abs(q @ up) + pad) / tan_v))
+    need = q @ w + np.maximum((np.abs(q @ right) + pad) / tan_h, (np.abs(q @ up) + pad) / tan_v)
     return float(max(need.max(), 0.5))
 
 
@@ -248,7 +247,7 @@ def add_grid(vis, points, planar, cell=GRID_CELL):
 
 def set_camera(vis, planar, points, also=()):
     """Frame ``points`` (world frame, m): every one, with the drawn vehicle around it, and the
-    points ``also`` (the grid's corners) stay in view; the camera orbits their middle.
+    points ``also`` (the grid's line ends) stay in view; the camera orbits their middle.
 
     meshcat 0.3.2's orbit controls always look at the origin and cannot be moved from
     Python, so the scene is moved instead: the runs, the grid and the axes are shifted by
@@ -290,7 +289,7 @@ def build_scene(vis, results):
         pieces = add_trail(run_vis["trail"], world_points(log.p, planar), color)
         trails.append((result.run.variant, pieces))
     points = scene_points(results, planar)
-    vis["/Grid"].set_property("visible", False)
+    vis["/Grid"].set_property("visible", False)        # meshcat's 20 m grid: see add_grid
     grid = add_grid(vis["grid"], points, planar)
     set_camera(vis, planar, points, also=grid)
 
