@@ -34,6 +34,7 @@ def atomic_path(path):
                                dir=path.parent if str(path.parent) else ".")
     os.close(fd)
     try:
+        os.chmod(tmp, 0o666 & ~_umask())             # mkstemp makes 0600: as open() would
         yield Path(tmp)
         os.replace(tmp, path)
     except BaseException as exc:
@@ -42,6 +43,21 @@ def atomic_path(path):
         if isinstance(exc, OSError):
             exc.filename = str(path)            # the message names the file, not the temp
         raise
+
+
+def _umask():
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def make_dir_aside(target):
+    """A new empty folder next to ``target`` (same file system), with the usual permissions;
+    rename it onto ``target`` when it is complete."""
+    target = Path(target)
+    folder = Path(tempfile.mkdtemp(prefix=f".{target.name}-", dir=target.parent))
+    os.chmod(folder, 0o777 & ~_umask())
+    return folder
 
 
 def atomic_write(path, text, encoding="utf-8"):

@@ -11,7 +11,6 @@ import io
 import os
 import shutil
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -36,7 +35,7 @@ def build_report(seeds, out, seed=ex.DEFAULT_SEED, progress=sys.stderr):
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     final_dir = out.parent / "report"
-    figure_dir = Path(tempfile.mkdtemp(prefix=".report-", dir=out.parent))
+    figure_dir = files.make_dir_aside(final_dir)
     try:
         path = _build(seeds, out, seed, progress, figure_dir, final_dir)
     except BaseException:
@@ -97,7 +96,9 @@ def main(argv=None):
     if args.seed < 0:
         parser.error(f"argument --seed: expected a non-negative integer, got {args.seed}")
     try:                                     # the paths first: not after the whole run
-        files.check_writable(args.out)
+        if Path(args.out).is_dir():
+            raise ValueError(f"{args.out!r} is a directory")
+        files.check_directory(Path(args.out).parent)          # made if missing
         files.check_directory(Path(args.out).parent / "report")
         files.check_backend()
     except ValueError as exc:
