@@ -16,7 +16,7 @@ import numpy as np
 from . import validation
 from .math_utils import (R_to_euler_rpy, axis_angle_to_R, cross, norm, quat_integrate,
                          quat_to_R, rot_z, vee)
-from .validation import Gain
+from .validation import Gain, Horizon
 
 E3 = np.array([0.0, 0.0, 1.0])
 ZERO3 = np.zeros(3)
@@ -50,6 +50,7 @@ class Quadrotor:
     K_D = Gain()      # velocity, 1/s (hint range 1-10)
     K_Ptau = Gain()   # attitude, 1/s^2 (hint range 10-200)
     K_Dtau = Gain()   # attitude rate, 1/s (hint range 10-200)
+    total_time = Horizon()   # horizon of a run, s, in (0, 600]
     K_I = Gain()      # integral of position error, 1/s^3 (adaptive = "integral")
 
     DEFAULT_GAINS = dict(K_P=6.0, K_D=4.0, K_Ptau=150.0, K_Dtau=25.0, K_I=4.0)
@@ -107,17 +108,9 @@ class Quadrotor:
         return R_to_euler_rpy(self.R)
 
     @property
-    def total_time(self):
-        """Horizon of a run, s, in (0, 600]; ``total_step = int(total_time/dt + 1)`` samples."""
-        return self._total_time
-
-    @total_time.setter
-    def total_time(self, value):
-        self._total_time = validation.total_time(value)
-
-    @property
     def total_step(self):
-        return int(self._total_time / self.dt + 1)
+        """Samples of a run: ``int(total_time/dt + 1)`` (follows ``total_time``)."""
+        return int(self.total_time / self.dt + 1)
 
     # -- settable parameters with checks (not on the per-step path) --
     @property
@@ -184,10 +177,11 @@ class Quadrotor:
         wrench = self.B @ self.u                     # [T, tau] = B u
         T, tau = wrench[0], wrench[1:]
 
+        pdot = self.v                                                 # p' = v
         vdot = self.gravity + (T / self.m) * self.R[:, 2] + self.d   # R [0,0,T/m] = (T/m) R e3
         omegadot = self.J_inv @ (tau - cross(self.omega, self.J @ self.omega))   # Euler's eq.
 
-        self.p = self.p + self.dt * self.v
+        self.p = self.p + self.dt * pdot
         self.v = self.v + self.dt * vdot + self.dt * self.sigma_t * self.rng.standard_normal(3)
         self.q = quat_integrate(self.q, self.omega, self.dt)    # q (x) exp([0, omega dt/2])
         self.R = quat_to_R(self.q)

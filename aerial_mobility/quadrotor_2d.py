@@ -10,7 +10,7 @@ import math
 import numpy as np
 
 from . import validation
-from .validation import Gain, InvalidValue
+from .validation import Gain, Horizon, InvalidValue
 
 
 def lqr_hover_model(g):
@@ -105,6 +105,7 @@ class Quadrotor_2D:
     K_D = Gain()      # velocity, 1/s (hint range 1-10)
     K_Ptau = Gain()   # attitude, 1/s^2 (hint range 10-200)
     K_Dtau = Gain()   # attitude rate, 1/s (hint range 10-200)
+    total_time = Horizon()   # horizon of a run, s, in (0, 600]
 
     #: Defaults that track well: position loop well damped, attitude loop fast.
     DEFAULT_GAINS = dict(K_P=6.0, K_D=4.0, K_Ptau=150.0, K_Dtau=25.0)
@@ -153,17 +154,9 @@ class Quadrotor_2D:
         self.step = 0
 
     @property
-    def total_time(self):
-        """Horizon of a run, s, in (0, 600]; ``total_step = int(total_time/dt + 1)`` samples."""
-        return self._total_time
-
-    @total_time.setter
-    def total_time(self, value):
-        self._total_time = validation.total_time(value)
-
-    @property
     def total_step(self):
-        return int(self._total_time / self.dt + 1)
+        """Samples of a run: ``int(total_time/dt + 1)`` (follows ``total_time``)."""
+        return int(self.total_time / self.dt + 1)
 
     # -- LQR weights: validated, and the gain is recomputed once per change --
     @property

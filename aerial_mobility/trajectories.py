@@ -59,10 +59,24 @@ class Figure8:
     step_target = None
 
     def update(self, t):
-        """Problem A-4: complete p_d, v_d, a_d (and jerk, snap) of the figure-8 at ``t``.
+        """Problem A-4: the figure-8 and its derivatives at ``t``.
 
-        Hint: differentiate ``p_d = [sin t, 0.5 cos(2t + pi/2)]`` with respect to
-        time; every field is an array with the axes last.
+        - ``p_d = [sin t, 0.5 cos(2t + pi/2)]``
+        - ``v_d = [cos t, -sin(2t + pi/2)]``, ``a_d = [-sin t, -2 cos(2t + pi/2)]``
+        - jerk ``j`` and snap ``s``: two more derivatives (A-5's flatness needs them)
+
+        Hint: differentiate with respect to time (chain rule on ``2t + pi/2``).
+
+        Parameters
+        ----------
+        t : float or ndarray (N,)
+            Time, s.
+
+        Returns
+        -------
+        Reference
+            ``p`` (m), ``v`` (m/s), ``a`` (m/s^2), ``j`` (m/s^3), ``s`` (m/s^4), world
+            frame, each of shape (2,) or (N, 2) (axes last).
         """
         t = np.asarray(t, dtype=float)
         # BEGIN SOLUTION
@@ -85,9 +99,23 @@ class Spiral:
         self.yaw = yaw
 
     def update(self, t):
-        """Problem B-2: complete p_d, v_d, a_d of the spiral at ``t``.
+        """Problem B-2: the spiral and its derivatives at ``t``.
 
-        Hint: differentiate ``p_d = [sin 2t, cos 2t - 1, 0.5 t]`` with respect to time.
+        - ``p_d = [sin 2t, cos 2t - 1, 0.5 t]``
+        - ``v_d = [2 cos 2t, -2 sin 2t, 0.5]``, ``a_d = [-4 sin 2t, -4 cos 2t, 0]``
+
+        Hint: differentiate with respect to time; the yaw is ``self.yaw`` (a number,
+        or a function of t such as the ramp).
+
+        Parameters
+        ----------
+        t : float or ndarray (N,)
+            Time, s.
+
+        Returns
+        -------
+        Reference
+            ``p`` (m), ``v`` (m/s), ``a`` (m/s^2), world frame, (3,) or (N, 3); ``yaw`` (rad).
         """
         t = np.asarray(t, dtype=float)
         # BEGIN SOLUTION
@@ -100,11 +128,21 @@ class Spiral:
 
 
 def rest_to_rest_coefficients():
-    """Problem A-5: coefficients ``c_0..c_8`` of the degree-8 polynomial ``s(tau)`` on [0, 1].
+    """Problem A-5: the degree-8 rest-to-rest polynomial ``s(tau) = sum_i c_i tau^i``.
 
-    Hint: write each boundary condition as one linear equation in the nine
-    coefficients and solve the 9x9 system. Boundary conditions: ``s(0) = s'(0) = s''(0) = s'''(0) = 0`` and
-    ``s(1) = 1, s'(1) = ... = s''''(1) = 0``: nine conditions, nine unknowns.
+    Nine boundary conditions on [0, 1], for nine coefficients:
+
+    - ``s(0) = 0`` and ``s'(0) = s''(0) = s'''(0) = 0`` (at rest at the start)
+    - ``s(1) = 1`` and ``s'(1) = s''(1) = s'''(1) = s''''(1) = 0`` (at rest at the end)
+
+    Hint: the k-th derivative of ``tau^i`` at ``tau = 1`` is ``i (i-1) ... (i-k+1)``;
+    write each condition as one linear equation in ``c_0 .. c_8`` and solve the 9x9
+    system. Over ``T`` seconds the trajectory is ``p(t) = p_0 + s(t/T) (p_1 - p_0)``.
+
+    Returns
+    -------
+    c : ndarray (9,)
+        ``c_0 .. c_8`` (dimensionless).
     """
     # BEGIN SOLUTION
     conditions, values = np.zeros((9, 9)), np.zeros(9)
@@ -173,12 +211,27 @@ def flatness_2d(a, j, s, g):
     body x axis ``x = [cos theta, sin theta]``; ``omega_d = -(j . x)/(T/m)``;
     ``tau_d = -(s . x + 2 (j . y) omega_d)/(T/m)`` (an angular acceleration).
 
+    Reference: D. Mellinger, V. Kumar, "Minimum snap trajectory generation and control
+    for quadrotors", ICRA 2011 (differential flatness of the quadrotor).
+
+    Hint: ``T/m = |a - g_vec|``; mind the sign of ``theta = -atan2(y_x, y_y)``
+    (the body x axis is then ``[cos theta, sin theta]``).
+
     Parameters
     ----------
     a, j, s : array_like (..., 2)
-        Acceleration (m/s^2), jerk (m/s^3) and snap (m/s^4) of the reference.
+        Acceleration (m/s^2), jerk (m/s^3) and snap (m/s^4) of the reference, world frame.
     g : float
         Gravity (m/s^2).
+
+    Returns
+    -------
+    theta : ndarray (...), rad
+        The attitude that points the thrust along ``a - g_vec``.
+    omega_d : ndarray (...), rad/s
+        Its rate.
+    tau_d : ndarray (...), rad/s^2
+        Its angular acceleration (the ``tau_d`` argument of ``cascaded_control``).
     """
     # BEGIN SOLUTION
     a, j, s = (np.asarray(x, dtype=float) for x in (a, j, s))

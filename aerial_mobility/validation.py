@@ -140,3 +140,10 @@ class Gain:
 
     def __set__(self, obj, value):
         setattr(obj, self.slot, gain(self.name, value))
+
+
+class Horizon(Gain):
+    """The settable horizon ``total_time`` (s, in (0, MAX_TOTAL_TIME]) of a vehicle."""
+
+    def __set__(self, obj, value):
+        setattr(obj, self.slot, total_time(value, self.name))

@@ -1,0 +1,90 @@
+"""The package's imports run one way: script -> front end -> jobs -> experiments ->
+simulation -> vehicles / metrics / trajectories; no cycle, no import back up."""
+import ast
+from pathlib import Path
+
+from conftest import ROOT
+
+PACKAGE = ROOT / "aerial_mobility"
+
+#: Layer of each module (a module imports only modules of lower layers).
+LAYERS = {
+    "validation": 0, "math_utils": 0, "metrics": 0,
+    "trajectories": 1, "quadrotor_2d": 1, "quadrotor": 1,
+    "course.files": 0, "course.runs": 2, "course.simulation": 2, "course.tables": 3,
+    "course.batch": 3, "course.experiments": 4, "course.sweep": 5, "course.plotting": 5,
+    "course.visualize": 6, "course.jobs": 7, "course.cli": 8, "course.report": 8,
+    "instructor.vectorized": 3,
+}
+
+
+def module_name(path):
+    rel = path.relative_to(PACKAGE).with_suffix("")
+    return ".".join(rel.parts[:-1] if rel.name == "__init__" else rel.parts)
+
+
+def imports(path):
+    """Package modules ``path`` imports (anywhere in the file, functions included)."""
+    name = module_name(path)
+    package = name.split(".")[:-1] if path.name != "__init__.py" else name.split(".")
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package[:len(package) - node.level + 1]
+                target = ".".join(base + ([node.module] if node.module else []))
+            elif (node.module or "").startswith("aerial_mobility"):
+                target = node.module[len("aerial_mobility."):]
+            else:
+                continue
+            for alias in node.names:         # `from . import experiments` names a module
+                sub = f"{target}.{alias.name}".strip(".")
+                found.add(sub if (PACKAGE / (sub.replace(".", "/") + ".py")).exists()
+                          else target)
+        elif isinstance(node, ast.Import):
+            found |= {a.name[len("aerial_mobility."):] for a in node.names
+                      if a.name.startswith("aerial_mobility.")}
+    return {f for f in found if f and f != name}
+
+
+def graph():
+    return {module_name(p): imports(p) for p in PACKAGE.rglob("*.py")
+            if module_name(p) and not module_name(p).endswith("__init__")}
+
+
+def test_every_module_has_a_layer_and_imports_only_below_it():
+    g = graph()
+    unplaced = [m for m in g if m not in LAYERS and not m.startswith("instructor.")
+                and m not in ("course", "instructor")]
+    assert unplaced == []
+    upward = [(m, t) for m, targets in g.items() if m in LAYERS for t in targets
+              if t in LAYERS and LAYERS[t] >= LAYERS[m]
+              and not (m == "course.batch" and t == "instructor.vectorized")]   # optional
+    assert upward == []
+
+
+def test_no_import_cycle():
+    g = graph()
+    state = {}
+
+    def visit(m, stack):
+        state[m] = "open"
+        for t in g.get(m, ()):
+            assert state.get(t) != "open", " -> ".join(stack + [m, t])
+            if t not in state:
+                visit(t, stack + [m])
+        state[m] = "done"
+
+    for m in g:
+        if m not in state:
+            visit(m, [])
+
+
+def test_student_facing_code_knows_nothing_of_the_machinery():
+    g = graph()
+    for m in ("quadrotor_2d", "quadrotor", "trajectories", "math_utils", "metrics", "validation"):
+        assert {t for t in g[m] if t.startswith(("course", "instructor"))} == set(), m
+    course = {m: t for m, t in g.items() if m.startswith("course.")}
+    reaching_up = {m: {x for x in t if x.startswith("instructor")} for m, t in course.items()}
+    assert {m: t for m, t in reaching_up.items() if t} == {"course.batch": {"instructor.vectorized"}}
+    assert not any("course.cli" in t for t in g.values())       # nothing imports the front end
