@@ -214,5 +214,6 @@ def test_ctrl_c_during_a_run_ends_with_one_line(tmp_path):
         time.sleep(0.05)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=30)
+    sys.stderr.write(err)        # in the release, a stub's one line names the problem in the report
     assert proc.returncode == 130
     assert err.strip() == "quadrotor.py: interrupted"

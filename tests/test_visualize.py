@@ -166,6 +166,7 @@ def test_meshcat_failing_to_start_is_reported_once_and_the_run_completes(monkeyp
     status = cli.main("2d", ["2", "--no-plot", "--no-wait", "--setpoint", "1", "1",
                              "--total-time", "1"])
     captured = capsys.readouterr()
+    sys.stderr.write(captured.err)   # in the release, a stub's one line names the problem
     assert status == 0
     assert captured.err.count("meshcat could not start") == 1
     assert "available port" in captured.err

@@ -8,17 +8,35 @@ its problem ("Problem A-2: ..."); in the release the block becomes
 
     raise NotImplementedError("Problem A-2: complete Quadrotor_2D.cascaded_control")
 
-Instructor-only files (the vectorised batch code, which holds every control law,
-its agreement test, the report test, this tool and its test, benchmarks) are left
-out; everything else is copied, and the README is replaced by one for students.
+Instructor-only files (every folder named ``instructor``: the vectorised batch code,
+which holds every control law, this tool, the grader and their tests) are left out;
+everything else is copied, and the README is replaced by one for students.
+
+The release never deletes or damages the instructor's work:
+
+- it runs only from the instructor's source tree (``pyproject.toml``, ``tests/``,
+  ``2d.py``, ``quadrotor.py`` next to the package), never from an installed copy;
+- OUTDIR must not be the project, lie inside it or contain it (symlinks resolved),
+  and must be a directory if it exists;
+- a non-empty OUTDIR is replaced only with ``--force``, and only if a previous
+  release wrote it (its stamp file ``.aerial_mobility_release``) and it holds no ``.git``;
+- every check runs and every source is read before anything is written; the release
+  is written into a temporary sibling of OUTDIR and swapped in at the end, so a
+  failure (a full disk, say) leaves the old release, or nothing.
 """
 import argparse
 import ast
+import contextlib
+import os
 import re
+import secrets
 import shutil
 import sys
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+
+from ..course.files import atomic_write
 
 BEGIN, END = "# BEGIN SOLUTION", "# END SOLUTION"
 PROBLEM = re.compile(r"Problem ([AB]-\d)(?: \(([^)]+)\))?")
@@ -27,9 +45,24 @@ ROOT = Path(__file__).resolve().parents[2]
 INCLUDE = ("aerial_mobility", "tests", "2d.py", "quadrotor.py", "pyproject.toml")
 #: Directories named so hold instructor-only code and tests; the release leaves them out.
 INSTRUCTOR_DIR = "instructor"
+#: What sits next to the package in a source tree (and not in an installed copy).
+PROJECT_TREE = {"pyproject.toml": "file", "tests": "dir", "2d.py": "file", "quadrotor.py": "file"}
+
+#: The stamp of a release: ``--force`` replaces only a directory that holds it.
+RELEASE_STAMP = ".aerial_mobility_release"
+RELEASE_FORMAT = 1
+STAMP_LINE = re.compile(r"aerial_mobility student release (\d+)")
+#: The sentence telling students to edit "between the markers", which the release removes.
+BETWEEN_MARKERS = re.compile(
+    r"between\s+(`*)#?\s*BEGIN(?: SOLUTION)?`*\s+and(\s+)`*#?\s*END SOLUTION`*")
+MARKER_MENTION = re.compile(r"BEGIN SOLUTION|END SOLUTION")
 
 
-class MarkerError(ValueError):
+class ReleaseError(ValueError):
+    """A refusal, found before anything was written; the message is one line."""
+
+
+class MarkerError(ReleaseError):
     """An unbalanced marker or a block without a problem; the message has file:line."""
 
 
@@ -102,7 +135,12 @@ def find_blocks(path, root=ROOT):
 
 def stub_source(path, blocks):
     """The file's text with each block replaced by its ``raise NotImplementedError``."""
-    lines = Path(path).read_text(encoding="utf-8").splitlines(keepends=True)
+    return stub_text(Path(path).read_text(encoding="utf-8"), blocks)
+
+
+def stub_text(text, blocks):
+    """``text`` (one file's source) with each of its ``blocks`` replaced by a stub."""
+    lines = text.splitlines(keepends=True)
     for block in sorted(blocks, key=lambda b: b.begin, reverse=True):
         marker = lines[block.begin - 1]
         indent = marker[:len(marker) - len(marker.lstrip())]
@@ -112,10 +150,25 @@ def stub_source(path, blocks):
     return "".join(lines)
 
 
-def release_line(block, file_blocks):
-    """The line of ``block``'s ``raise`` in the stubbed file (earlier blocks shrink to 2 lines)."""
-    shift = sum((b.end - b.begin + 1) - 2 for b in file_blocks if b.begin < block.begin)
-    return block.begin - shift + 1
+def reword_markers(text):
+    """Students complete the stubs, not "the parts between the markers" (those are gone)."""
+    def reword(match):
+        quote, space = match.group(1), match.group(2)
+        space = space[space.rindex("\n"):] if "\n" in match.group(0) else " "
+        return f"that raise{space}{quote}NotImplementedError{quote}"
+    return BETWEEN_MARKERS.sub(reword, text)
+
+
+def student_pyproject(text):
+    """``pyproject.toml`` without the ``instructor`` packages that the release leaves out."""
+    def drop(match):
+        try:
+            names = ast.literal_eval(match.group(2))
+        except (ValueError, SyntaxError):
+            return match.group(0)
+        kept = [n for n in names if INSTRUCTOR_DIR not in str(n).split(".")]
+        return match.group(1) + "[" + ", ".join(f'"{n}"' for n in kept) + "]"
+    return re.sub(r"^(\s*packages\s*=\s*)(\[[^\]]*\])", drop, text, flags=re.M)
 
 
 def project_files(root=ROOT):
@@ -153,8 +206,8 @@ pip install -e ".[test]"
 
 ## What to complete
 
-| problem | function | file |
-|---|---|---|
+| problem | points | function to complete | file |
+|---|---:|---|---|
 {rows}
 
 Each function's docstring states the problem, the equations and a hint. Run a question with
@@ -166,7 +219,7 @@ yet stops with one line naming the problem, the function and the file:line to ed
 
 - one problem: `pytest -m A2` (markers A1 ... A5, B1 ... B3); an unfinished problem's tests
   report "Problem A-2 not implemented yet".
-- everything: `pytest` (the points per problem: A-1 to A-5: 10 each; B-1 15, B-2 20, B-3 15).
+- everything: `pytest` (the points per problem are in the table above).
 - the tests without a marker check the tools around your code (metrics, maths, command line);
   they pass from the start.
 
@@ -176,31 +229,203 @@ on your vehicles.
 """
 
 
-def write_release(out, force=False, root=ROOT):
-    """Write the student project to ``out``; return the list of blocks replaced."""
-    out = Path(out)
-    if out.exists() and any(out.iterdir()) and not force:
-        raise FileExistsError(f"{out} is not empty (use --force to overwrite it)")
-    blocks = all_blocks(root)                      # raises MarkerError before writing
-    if force and out.exists():
-        shutil.rmtree(out)
+def student_readme(blocks):
+    """The student README: per problem, its points and the functions to complete, by file.
+
+    No line numbers: they go stale as soon as a student edits a file.
+    """
+    from .grade import POINTS
+    order = {problem: i for i, problem in enumerate(POINTS)}
+    rows, seen, listed = [], set(), set()
+    for b in sorted(blocks, key=lambda b: (order.get(b.problem.split(" ")[0], len(order)),
+                                           b.path, b.begin)):
+        if (b.problem, b.function) in listed:
+            continue
+        listed.add((b.problem, b.function))
+        base = b.problem.split(" ")[0]
+        points = "" if base in seen else POINTS.get(base, "—")
+        seen.add(base)
+        rows.append(f"| {b.problem} | {points} | `{b.function}` | `{b.path}` |")
+    rows.append(f"| total | {sum(POINTS.values())} | | |")
+    return STUDENT_README.format(rows="\n".join(rows))
+
+
+def check_project(root=ROOT):
+    """``root``, resolved, if it is a source tree; :class:`ReleaseError` for an installed copy."""
+    root = Path(root).resolve()
+    missing = [name + ("/" if kind == "dir" else "") for name, kind in PROJECT_TREE.items()
+               if not ((root / name).is_dir() if kind == "dir" else (root / name).is_file())]
+    if missing or not (root / "aerial_mobility").is_dir():
+        raise ReleaseError(
+            f"{root / 'aerial_mobility'} is not inside a project tree (no {', '.join(missing)} "
+            "next to it: an installed copy?); run the release from the instructor's source "
+            "checkout (e.g. after `pip install -e .` there)")
+    return root
+
+
+def _same(a, b):
+    """Whether the (resolved) paths ``a`` and ``b`` name the same file or directory."""
+    if a == b:
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def read_stamp(directory):
+    """The format number in ``directory``'s release stamp; :class:`ReleaseError` without one."""
+    stamp = Path(directory) / RELEASE_STAMP
+    try:
+        first = stamp.read_text(encoding="utf-8").split("\n", 1)[0].strip()
+    except FileNotFoundError:
+        raise ReleaseError(
+            f"{directory} was not written by the release (it has no {RELEASE_STAMP}); --force "
+            "replaces only a previous release: remove it yourself or choose another OUTDIR"
+        ) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ReleaseError(f"cannot read the release stamp {stamp} "
+                           f"({getattr(exc, 'strerror', None) or exc}); "
+                           f"--force does not replace {directory}") from None
+    match = STAMP_LINE.fullmatch(first)
+    if not match:
+        raise ReleaseError(f"{stamp} is not a release stamp (its first line is not "
+                           f"'aerial_mobility student release N'); --force does not replace "
+                           f"{directory}")
+    return int(match.group(1))
+
+
+def check_outdir(out, force=False, root=ROOT):
+    """The resolved directory to write the release to, after every safety check.
+
+    Refuses (:class:`ReleaseError`) an OUTDIR that is the project ``root``, lies inside it
+    or contains it (symlinks resolved), that exists and is not a directory, or that is not
+    empty -- unless ``force`` is given and a previous release wrote it (its stamp) and it
+    holds no ``.git``. Changes nothing.
+    """
+    if str(out) == "":
+        raise ReleaseError("OUTDIR is empty")
+    root = Path(root).resolve()
+    target = Path(out).resolve()
+    if _same(target, root):
+        raise ReleaseError(f"OUTDIR {out} is the project {root} itself; "
+                           "write the release outside the project")
+    if any(_same(parent, root) for parent in target.parents):
+        raise ReleaseError(f"OUTDIR {out} lies inside the project {root}; "
+                           "write the release outside the project")
+    if any(_same(target, parent) for parent in root.parents):
+        raise ReleaseError(f"OUTDIR {out} contains the project {root}; "
+                           "write the release to a directory of its own")
+    existing = next(p for p in (target, *target.parents) if p.exists())
+    if not existing.is_dir():
+        raise ReleaseError(f"OUTDIR {out}: {existing} exists and is not a directory")
+    if existing != target:
+        return target                                  # a new directory
+    try:
+        entries = {p.name for p in target.iterdir()}
+    except OSError as exc:
+        raise ReleaseError(f"cannot list OUTDIR {out} ({exc.strerror})") from None
+    if entries and not force:
+        raise ReleaseError(f"OUTDIR {out} is not empty (use --force to replace a previous "
+                           "release)")
+    if entries:
+        read_stamp(target)
+        if ".git" in entries:
+            raise ReleaseError(f"OUTDIR {out} holds a .git (your work, not the release's); "
+                               "--force does not replace it: choose another OUTDIR")
+    return target
+
+
+def student_files(blocks, root=ROOT):
+    """``{relative path: (bytes, mode)}`` of the release's project files, read and checked.
+
+    Stubs replace the solution blocks; the sentence about editing between the markers is
+    reworded and any other mention of them is a :class:`MarkerError` (file:line);
+    ``pyproject.toml`` loses the instructor packages.
+    """
     by_file = _by_file(blocks)
+    files = {}
     for rel in project_files(root):
-        target = out / rel
-        target.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            data = (root / rel).read_bytes()
+            mode = (root / rel).stat().st_mode & 0o777
+        except OSError as exc:
+            raise ReleaseError(f"cannot read {rel} ({exc.strerror})") from None
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError:                     # a binary file: copied as it is
+            files[rel] = (data, mode)
+            continue
         if rel in by_file:
-            target.write_text(stub_source(root / rel, by_file[rel]), encoding="utf-8")
-        else:
-            shutil.copy2(root / rel, target)
-    (out / "figures").mkdir(exist_ok=True)
-    (out / "figures" / ".gitkeep").touch()
-    rows = []
-    for b in sorted(blocks, key=lambda b: (b.problem, b.path, b.begin)):
-        if not rows or rows[-1][:2] != (b.problem, b.function):
-            rows.append((b.problem, b.function, f"`{b.path}:{release_line(b, by_file[b.path])}`"))
-    (out / "README.md").write_text(STUDENT_README.format(
-        rows="\n".join(f"| {p} | `{f}` | {where} |" for p, f, where in rows)), encoding="utf-8")
+            text = stub_text(text, by_file[rel])
+        if rel == "pyproject.toml":
+            text = student_pyproject(text)
+        text = reword_markers(text)
+        for number, line in enumerate(text.splitlines(), 1):
+            if MARKER_MENTION.search(line):
+                raise MarkerError(f"{rel}:{number}: mentions the solution markers, which the "
+                                  "release removes; reword it for students")
+        files[rel] = (text.encode("utf-8"), mode)
+    return files
+
+
+def write_release(out, force=False, root=ROOT):
+    """Write the student project to ``out``; return the list of blocks replaced.
+
+    Every check (:func:`check_project`, :func:`check_outdir`, the markers) runs and every
+    source is read before anything is written; a refusal raises :class:`ReleaseError`
+    (:class:`MarkerError` for the markers). The release is built in a temporary sibling
+    of ``out`` and swapped in at the end, so on a failure (an ``OSError``: a full disk, a
+    read-only place) ``out`` is as it was.
+    """
+    root = check_project(root)
+    target = check_outdir(out, force, root)
+    blocks = all_blocks(root)                      # raises MarkerError before writing
+    files = student_files(blocks, root)
+    files["README.md"] = (student_readme(blocks).encode("utf-8"), 0o644)
+    files["figures/.gitkeep"] = (b"", 0o644)
+    files[RELEASE_STAMP] = (f"aerial_mobility student release {RELEASE_FORMAT}\n"
+                            "Written by `python -m aerial_mobility.instructor.release`; "
+                            "its --force replaces this directory.\n".encode("utf-8"), 0o644)
+    with _staged(target) as stage:
+        for rel, (data, mode) in files.items():
+            _write_file(stage / rel, data, mode)
     return blocks
+
+
+def _write_file(path, data, mode):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(data)
+    os.chmod(path, mode)
+
+
+@contextlib.contextmanager
+def _staged(target):
+    """Yield a new directory beside ``target``; when the block succeeds it replaces ``target``.
+
+    On any exception the new directory is removed and ``target`` is as it was.
+    """
+    target.parent.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=f".{target.name}.new-", dir=target.parent))
+    try:
+        yield stage
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(stage, 0o777 & ~umask)                # mkdtemp made it private
+        if not target.exists():
+            os.rename(stage, target)
+            return
+        old = target.parent / f".{target.name}.old-{secrets.token_hex(4)}"
+        os.rename(target, old)
+        try:
+            os.rename(stage, target)
+        except BaseException:
+            os.rename(old, target)
+            raise
+        shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
 
 
 def fill_in(out, root=ROOT):
@@ -224,7 +449,7 @@ def fill_in(out, root=ROOT):
             solution = f"{indent}{BEGIN}\n" + "".join(l + "\n" for l in block.lines) + f"{indent}{END}\n"
             text = text[:match.start()] + solution + text[match.end():]
             restored += 1
-        target.write_text(text, encoding="utf-8")
+        atomic_write(target, text)
     return restored
 
 
@@ -235,17 +460,35 @@ def _by_file(blocks):
     return by_file
 
 
-def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m aerial_mobility.instructor.release",
-                                     description=__doc__.strip().splitlines()[0])
-    parser.add_argument("outdir", help="directory to write the student project to")
-    parser.add_argument("--force", action="store_true", help="overwrite a non-empty OUTDIR")
-    args = parser.parse_args(argv)
+def build_parser():
+    parser = argparse.ArgumentParser(
+        prog="python -m aerial_mobility.instructor.release",
+        description=__doc__.strip().splitlines()[0],
+        epilog="OUTDIR must lie outside the project. An existing, non-empty OUTDIR is replaced "
+               "only with --force, and only if a previous release wrote it.")
+    parser.add_argument("outdir", metavar="OUTDIR",
+                        help="directory to write the student project to (outside the project)")
+    parser.add_argument("--force", action="store_true",
+                        help=f"replace OUTDIR if a previous release wrote it (its {RELEASE_STAMP})")
+    return parser
+
+
+def main(argv=None, root=None):
+    """The command line; ``root`` (default: this source tree) is the project to release."""
+    args = build_parser().parse_args(argv)
     try:
-        blocks = write_release(args.outdir, args.force)
-    except (FileExistsError, MarkerError) as exc:
+        blocks = write_release(args.outdir, args.force, root=ROOT if root is None else root)
+    except ReleaseError as exc:                      # a refusal: nothing was written
         print(f"release: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:                           # a read-only place, a full disk, ...
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"release: error: writing the release failed ({where}{exc.strerror or exc}); "
+              f"{args.outdir} is as it was", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"release: interrupted; {args.outdir} is as it was", file=sys.stderr)
+        return 130
     problems = sorted({b.problem.split(" ")[0] for b in blocks})
     print(f"student release written to {args.outdir}: {len(blocks)} solution blocks replaced "
           f"({', '.join(problems)})")
