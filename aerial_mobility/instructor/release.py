@@ -318,7 +318,8 @@ def check_outdir(out, force=False, root=ROOT):
                            "write the release to a directory of its own")
     existing = next(p for p in (target, *target.parents) if p.exists())
     if not existing.is_dir():
-        raise ReleaseError(f"OUTDIR {out}: {existing} exists and is not a directory")
+        raise ReleaseError(f"OUTDIR {out} exists and is not a directory" if existing == target
+                           else f"OUTDIR {out}: {existing} is not a directory")
     if existing != target:
         return target                                  # a new directory
     try:
@@ -326,8 +327,11 @@ def check_outdir(out, force=False, root=ROOT):
     except OSError as exc:
         raise ReleaseError(f"cannot list OUTDIR {out} ({exc.strerror})") from None
     if entries and not force:
-        raise ReleaseError(f"OUTDIR {out} is not empty (use --force to replace a previous "
-                           "release)")
+        if RELEASE_STAMP in entries:
+            raise ReleaseError(f"OUTDIR {out} holds a previous release (use --force to "
+                               "replace it)")
+        raise ReleaseError(f"OUTDIR {out} is not empty and was not written by the release: "
+                           "choose another OUTDIR (--force replaces only a previous release)")
     if entries:
         read_stamp(target)
         if ".git" in entries:
