@@ -150,13 +150,24 @@ def stub_text(text, blocks):
     return "".join(lines)
 
 
-def reword_markers(text):
-    """Students complete the stubs, not "the parts between the markers" (those are gone)."""
-    def reword(match):
+def rewordings(text):
+    """``(original, reworded)`` of each sentence of ``text`` about editing between the markers.
+
+    Students complete the stubs, not "the parts between the markers" (those are gone).
+    """
+    pairs = []
+    for match in BETWEEN_MARKERS.finditer(text):
         quote, space = match.group(1), match.group(2)
         space = space[space.rindex("\n"):] if "\n" in match.group(0) else " "
-        return f"that raise{space}{quote}NotImplementedError{quote}"
-    return BETWEEN_MARKERS.sub(reword, text)
+        pairs.append((match.group(0), f"that raise{space}{quote}NotImplementedError{quote}"))
+    return pairs
+
+
+def reword_markers(text):
+    """``text`` with :func:`rewordings` applied."""
+    for original, reworded in rewordings(text):
+        text = text.replace(original, reworded, 1)
+    return text
 
 
 def student_pyproject(text):
@@ -255,7 +266,9 @@ def check_project(root=ROOT):
     root = Path(root).resolve()
     missing = [name + ("/" if kind == "dir" else "") for name, kind in PROJECT_TREE.items()
                if not ((root / name).is_dir() if kind == "dir" else (root / name).is_file())]
-    if missing or not (root / "aerial_mobility").is_dir():
+    if not (root / "aerial_mobility").is_dir():
+        missing.insert(0, "aerial_mobility/")
+    if missing:
         raise ReleaseError(
             f"{root / 'aerial_mobility'} is not inside a project tree (no {', '.join(missing)} "
             "next to it: an installed copy?); run the release from the instructor's source "
@@ -433,7 +446,8 @@ def _staged(target):
 
 
 def fill_in(out, root=ROOT):
-    """Put the solution blocks back into a release at ``out`` (the round trip of the tests).
+    """Put the solution blocks (and the sentences about the markers the release reworded)
+    back into a release at ``out`` (the round trip of the tests).
 
     Returns the number of blocks restored.
     """
@@ -442,6 +456,8 @@ def fill_in(out, root=ROOT):
     for rel, blocks in _by_file(all_blocks(root)).items():
         target = out / rel
         text = target.read_text(encoding="utf-8")
+        for original, reworded in rewordings((root / rel).read_text(encoding="utf-8")):
+            text = text.replace(reworded, original, 1)
         for block in blocks:
             stub = re.compile(rf"^([ \t]*)# TODO {re.escape(block.placeholder)} .*\n"
                               rf"[ \t]*raise NotImplementedError\({re.escape(repr(block.placeholder))}\)\n",
