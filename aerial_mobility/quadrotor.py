@@ -85,7 +85,16 @@ class Quadrotor:
         self.reset(seed)
 
     def reset(self, seed=None):
-        """Back to the initial state: at rest at the origin, level, hover input."""
+        """Back to the initial state: at rest at the origin, level, hover input.
+
+        The estimators start again too: ``d_hat``, ``int_e_p`` and ``v_hat`` are zero.
+
+        Parameters
+        ----------
+        seed : int or None
+            Reseeds the noise generator; ``reset()`` without one keeps drawing from
+            the current stream.
+        """
         if seed is not None or not hasattr(self, "rng"):
             self.rng = np.random.default_rng(seed)
         self.p = np.zeros(3)

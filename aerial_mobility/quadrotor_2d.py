@@ -137,10 +137,13 @@ class Quadrotor_2D:
         self.reset(seed)
 
     def reset(self, seed=None):
-        """Back to the initial state (hover input at rest at the origin).
+        """Back to the initial state: at rest at the origin, level, hover input.
 
-        A ``seed`` reseeds the noise generator; ``reset()`` without one keeps
-        drawing from the current stream.
+        Parameters
+        ----------
+        seed : int or None
+            Reseeds the noise generator; ``reset()`` without one keeps drawing from
+            the current stream.
         """
         if seed is not None or not hasattr(self, "rng"):
             self.rng = np.random.default_rng(seed)

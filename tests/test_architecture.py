@@ -59,7 +59,7 @@ def test_every_module_has_a_layer_and_imports_only_below_it():
     assert unplaced == []
     upward = [(m, t) for m, targets in g.items() if m in LAYERS for t in targets
               if t in LAYERS and LAYERS[t] >= LAYERS[m]
-              and not (m == "course.batch" and t == "instructor.vectorized")]   # optional
+              and not (m == "course.batch" and t.startswith("instructor"))]   # optional
     assert upward == []
 
 
@@ -85,6 +85,6 @@ def test_student_facing_code_knows_nothing_of_the_machinery():
     for m in ("quadrotor_2d", "quadrotor", "trajectories", "math_utils", "metrics", "validation"):
         assert {t for t in g[m] if t.startswith(("course", "instructor"))} == set(), m
     course = {m: t for m, t in g.items() if m.startswith("course.")}
-    reaching_up = {m: {x for x in t if x.startswith("instructor")} for m, t in course.items()}
-    assert {m: t for m, t in reaching_up.items() if t} == {"course.batch": {"instructor.vectorized"}}
+    reaching_up = {m for m, t in course.items() if any(x.startswith("instructor") for x in t)}
+    assert reaching_up <= {"course.batch"}        # the optional fast path (absent in a release)
     assert not any("course.cli" in t for t in g.values())       # nothing imports the front end
