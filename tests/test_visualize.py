@@ -1,13 +1,6 @@
-"""meshcat: offline HTML, snapshots, and no server left behind."""
-import os
+"""meshcat: offline HTML and snapshots (the server's lifecycle: test_viewer_lifecycle.py)."""
 import re
-import select
-import signal
-import subprocess
-import sys
-import time
 import base64
-from pathlib import Path
 
 import umsgpack
 
@@ -18,23 +11,8 @@ from aerial_mobility.course import cli
 from aerial_mobility.course import experiments as ex
 from aerial_mobility.course import visualize as vz
 
-from conftest import ROOT
 
 XML_NAMESPACE = "http://www.w3.org/1999/xhtml"
-
-
-def meshcat_servers():
-    """PIDs of running meshcat server processes (read from /proc)."""
-    pids = []
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                cmd = (entry / "cmdline").read_bytes()
-            except OSError:
-                continue
-            if b"meshcat.servers.zmqserver" in cmd:
-                pids.append(int(entry.name))
-    return pids
 
 
 @pytest.fixture(scope="module")
@@ -101,75 +79,6 @@ def test_three_snapshots_differ_and_show_the_vehicle(html, tmp_path):
             assert np.abs(images[i] - images[j]).mean() > 1e-4, (i, j)
     # the trail (the run's colour too) grows behind the vehicle
     assert orange_counts[0] < orange_counts[2]
-
-
-@pytest.mark.B2
-def test_cli_with_visualisation_and_no_wait_leaves_no_server(run, tmp_path):
-    before = set(meshcat_servers())
-    out = tmp_path / "q.html"
-    proc = run("quadrotor.py", "2", "--task", "setpoint", "--no-plot", "--no-wait",
-               "--total-time", "2", "--html", out)
-    assert proc.returncode == 0, proc.stderr
-    assert "meshcat: open http://127.0.0.1:" in proc.stdout
-    assert out.stat().st_size > 100_000
-    time.sleep(0.5)
-    assert set(meshcat_servers()) - before == set()
-
-
-@pytest.mark.A2
-def test_ctrl_c_while_waiting_stops_the_server(tmp_path):
-    """On a terminal the script waits for Enter; Ctrl-C ends it and the server with it."""
-    import pty
-    before = set(meshcat_servers())
-    master, slave = pty.openpty()
-    env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT))
-    proc = subprocess.Popen([sys.executable, str(ROOT / "2d.py"), "2", "--no-plot",
-                             "--setpoint", "1", "1", "--total-time", "1"],
-                            cwd=tmp_path, env=env, stdin=slave, stdout=slave, stderr=slave,
-                            start_new_session=True)
-    os.close(slave)
-    output = b""
-    deadline = time.time() + 60
-    while b"Press Enter" not in output and time.time() < deadline:
-        ready, _, _ = select.select([master], [], [], 1.0)   # never block past the deadline
-        if not ready:
-            continue
-        try:
-            output += os.read(master, 4096)
-        except OSError:
-            break
-    assert b"Press Enter" in output, output.decode(errors="replace")
-    assert set(meshcat_servers()) - before, "the server should run while waiting"
-    os.killpg(proc.pid, signal.SIGINT)
-    try:
-        proc.wait(timeout=30)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    os.close(master)
-    assert proc.returncode == 0                     # Ctrl-C at the prompt is a normal end
-    time.sleep(0.5)
-    assert set(meshcat_servers()) - before == set()
-    assert b"Traceback" not in output
-
-
-@pytest.mark.A2
-def test_meshcat_failing_to_start_is_reported_once_and_the_run_completes(monkeypatch, capsys,
-                                                                         tmp_path):
-    import meshcat
-    monkeypatch.chdir(tmp_path)
-
-    def broken(*args, **kwargs):
-        raise RuntimeError("Could not find an available port in the range: [7000, 8000)")
-
-    monkeypatch.setattr(meshcat, "Visualizer", broken)
-    status = cli.main("2d", ["2", "--no-plot", "--no-wait", "--setpoint", "1", "1",
-                             "--total-time", "1"])
-    captured = capsys.readouterr()
-    assert status == 0
-    assert captured.err.count("meshcat could not start") == 1
-    assert "available port" in captured.err
-    assert "setpoint_1_1" in captured.out                    # the table was printed
 
 
 @pytest.mark.A2

@@ -11,15 +11,22 @@ desired trajectory as a grey line, actual path as a coloured trail); all runs
 play together in one animation at real time, and each can be shown or hidden
 with its checkbox in the viewer's "Scene" menu.
 
-The meshcat server is a subprocess; :func:`session` guarantees it is stopped
-on normal exit, Ctrl-C and exceptions.
+The meshcat server is a subprocess listening on 127.0.0.1 only; :func:`session`
+guarantees it never outlives this process (normal exit, exceptions, Ctrl-C,
+SIGHUP, SIGQUIT, SIGTERM and, on Linux, SIGKILL), and every wait on it is bounded.
 """
 import contextlib
-import io
+import ctypes
+import os
+import queue
+import select
 import shutil
 import signal
 import subprocess
+import sys
 import tempfile
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -38,49 +45,230 @@ CHROMIUM_CANDIDATES = ("chromium", "chromium-browser", "google-chrome")
 
 class VisualizerUnavailable(RuntimeError):
     """meshcat could not start (ports taken, server crashed, ...)."""
+    what = "could not start"
+
+
+class ViewerNotResponding(VisualizerUnavailable):
+    """The meshcat server did not become ready, or stopped answering, in time."""
+    what = "server not responding"
 
 
 # ------------------------------------------------------------------ server
-def start_visualizer():
-    """Start a meshcat server subprocess; raise :class:`VisualizerUnavailable`."""
-    import meshcat
-    noise = io.StringIO()
+# Every wait on the server is bounded: START_TIMEOUT for its two URL lines,
+# REPLY_TIMEOUT for each answer on the zmq socket; then the run goes on without it.
+START_TIMEOUT = 10.0                  # s (importing meshcat alone takes ~0.7 s)
+REPLY_TIMEOUT = 5.0                   # s
+POLL_INTERVAL = 0.1                   # s: how often a wait checks that the server still runs
+SERVER_SCRIPT = Path(__file__).with_name("meshcat_server.py")
+STOP_SIGNALS = tuple(getattr(signal, name) for name in ("SIGHUP", "SIGQUIT", "SIGTERM")
+                     if hasattr(signal, name))
+PR_SET_PDEATHSIG = 1                  # <linux/prctl.h>
+
+
+def _die_with_parent():
+    """A ``preexec_fn`` giving the child SIGKILL when its parent dies (Linux), else None.
+
+    The parent-death signal survives ``exec``; it covers the parent being killed
+    with SIGKILL, where no handler of ours runs. The C function is looked up
+    before the fork, so the child only makes two system calls.
+    """
+    if not sys.platform.startswith("linux"):
+        return None
     try:
-        with contextlib.redirect_stdout(noise):     # meshcat prints its URL itself
-            return meshcat.Visualizer()
-    except Exception as exc:                        # noqa: BLE001 -- any failure: no animation
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    parent = os.getpid()
+
+    def preexec():
+        prctl(PR_SET_PDEATHSIG, ctypes.c_ulong(signal.SIGKILL), ctypes.c_ulong(0),
+              ctypes.c_ulong(0), ctypes.c_ulong(0))
+        if os.getppid() != parent:        # the parent died before prctl: go now
+            os._exit(1)
+
+    return preexec
+
+
+class _BoundedSocket:
+    """meshcat's zmq REQ socket, with every send and receive bounded in time.
+
+    meshcat 0.3.2 blocks in ``socket.recv()`` for as long as the server does not
+    answer (forever when it hangs or died). Here each wait polls in short steps,
+    gives up after ``timeout`` seconds and stops at once when the server has exited.
+    """
+
+    def __init__(self, socket, proc, timeout):
+        self.socket, self.proc, self.timeout = socket, proc, timeout
+
+    def _wait(self, event):
+        deadline = time.monotonic() + self.timeout
+        while not self.socket.poll(int(POLL_INTERVAL * 1000), event):
+            if self.proc.poll() is not None:
+                raise ViewerNotResponding(f"it exited with status {self.proc.returncode}")
+            if time.monotonic() > deadline:
+                raise ViewerNotResponding(f"no answer within {self.timeout:g} s")
+
+    def send(self, data, *args, **kwargs):
+        import zmq
+        self._wait(zmq.POLLOUT)
+        return self.socket.send(data, zmq.NOBLOCK)
+
+    def send_multipart(self, frames, *args, **kwargs):
+        import zmq
+        self._wait(zmq.POLLOUT)
+        return self.socket.send_multipart(frames, zmq.NOBLOCK)
+
+    def recv(self, *args, **kwargs):
+        import zmq
+        self._wait(zmq.POLLIN)
+        return self.socket.recv(zmq.NOBLOCK)
+
+    def close(self):
+        self.socket.close(linger=0)
+
+
+def _server_window(proc, zmq_url, web_url):
+    """A ``meshcat.visualizer.ViewerWindow`` on our server, through a bounded socket."""
+    import zmq
+    from meshcat.visualizer import ViewerWindow
+
+    class Window(ViewerWindow):
+        def __init__(self):               # meshcat's would start a server or ask for the URL
+            self.server_proc, self.zmq_url, self.web_url = proc, zmq_url, web_url
+            self.connect_zmq()
+
+        def connect_zmq(self):
+            socket = self.context.socket(zmq.REQ)
+            socket.setsockopt(zmq.LINGER, 0)  # never block the exit on unsent commands
+            socket.connect(self.zmq_url)
+            self.zmq_socket = _BoundedSocket(socket, proc, REPLY_TIMEOUT)
+
+    return Window()
+
+
+def _read_urls(proc, timeout):
+    """The server's ``zmq_url`` and ``web_url`` lines, waiting at most ``timeout`` s."""
+    lines = queue.Queue()
+
+    def pump():                           # a thread: reading a pipe with a deadline, portably
+        for raw in proc.stdout:
+            lines.put(raw.decode(errors="replace").strip())
+        lines.put(None)
+
+    threading.Thread(target=pump, daemon=True).start()
+    urls, deadline = {}, time.monotonic() + timeout
+    while len(urls) < 2:
+        try:
+            line = lines.get(timeout=max(0.0, deadline - time.monotonic()))
+        except queue.Empty:
+            raise ViewerNotResponding(f"not ready after {timeout:g} s") from None
+        if line is None:
+            try:
+                proc.wait(timeout=POLL_INTERVAL * 10)
+            except subprocess.TimeoutExpired:
+                pass
+            raise VisualizerUnavailable(_last_line(proc.stderr)
+                                        or f"the server exited with status {proc.returncode}")
+        key, _, value = line.partition("=")
+        if key in ("zmq_url", "web_url"):
+            urls[key] = value
+    return urls["zmq_url"], urls["web_url"]
+
+
+def _last_line(file):
+    """The last non-empty line of the server's stderr, an error's prefix dropped."""
+    file.seek(0)
+    lines = [line.strip() for line in file.read().decode(errors="replace").splitlines()]
+    last = next((line for line in reversed(lines) if line), "")
+    return last.split(": ", 1)[1] if last.split(":", 1)[0].endswith(("Error", "Exception")) else last
+
+
+def start_visualizer():
+    """Start our meshcat server and connect to it; raise :class:`VisualizerUnavailable`.
+
+    The server (:mod:`.meshcat_server`) listens on 127.0.0.1 only, stays in this
+    process's group (a Ctrl-C or a hang-up of the terminal reaches it too) and dies
+    with this process, however it ends (see :func:`_die_with_parent`).
+    """
+    try:
+        import meshcat
+    except ImportError as exc:
+        raise VisualizerUnavailable(str(exc)) from None
+    env = dict(os.environ)                # meshcat found where this process found it
+    site = os.path.dirname(os.path.dirname(os.path.abspath(meshcat.__file__)))
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (site, env.get("PYTHONPATH")) if p)
+    stderr = tempfile.TemporaryFile()     # unnamed: gone when closed; never a full pipe
+    try:
+        proc = subprocess.Popen([sys.executable, "-u", str(SERVER_SCRIPT),
+                                 "--parent", str(os.getpid())],
+                                stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                stderr=stderr, env=env, preexec_fn=_die_with_parent())
+    except OSError as exc:
+        stderr.close()
+        raise VisualizerUnavailable(str(exc)) from None
+    proc.stderr = stderr
+    try:
+        zmq_url, web_url = _read_urls(proc, START_TIMEOUT)
+        return meshcat.Visualizer(window=_server_window(proc, zmq_url, web_url))
+    except VisualizerUnavailable:
+        _stop(proc)
+        raise
+    except Exception as exc:              # noqa: BLE001 -- any failure: no animation
+        _stop(proc)
         reason = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
         raise VisualizerUnavailable(reason) from None
+    except BaseException:                 # Ctrl-C, a stop signal: no server left behind
+        _stop(proc)
+        raise
+
+
+def _stop(proc):
+    """Kill the server (it keeps nothing worth a graceful end) and reap it."""
+    if proc.poll() is None:
+        proc.kill()
+    try:
+        proc.wait(timeout=5)
+    except subprocess.TimeoutExpired:     # unkillable (uninterruptible sleep): not waited for
+        pass
+    for stream in (proc.stdout, proc.stderr):
+        if stream is not None:
+            stream.close()
 
 
 def stop_visualizer(vis):
-    """Terminate the server subprocess (there is no ``vis.close()`` in meshcat 0.3.2)."""
-    proc = getattr(vis.window, "server_proc", None)
-    if proc is None or proc.poll() is not None:
-        return
-    proc.terminate()
-    try:
-        proc.wait(timeout=5)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
+    """Stop the server and close the socket (there is no ``vis.close()`` in meshcat 0.3.2)."""
+    window = vis.window
+    proc = getattr(window, "server_proc", None)
+    if proc is not None:
+        _stop(proc)
+    socket = getattr(window, "zmq_socket", None)
+    if socket is not None:
+        socket.close()
+
+
+def _exit_on_signal(signum, frame):
+    raise SystemExit(128 + signum)        # the shell's convention: 129 hang-up, 143 SIGTERM
 
 
 @contextlib.contextmanager
 def session():
-    """A meshcat visualizer whose server never outlives the block (SIGTERM included)."""
-    vis = start_visualizer()
-    previous = signal.getsignal(signal.SIGTERM)
+    """A meshcat visualizer whose server never outlives the block.
 
-    def on_term(signum, frame):
-        raise SystemExit(128 + signum)
-
-    signal.signal(signal.SIGTERM, on_term)
+    SIGHUP, SIGQUIT and SIGTERM end the process with status 128 + signum after
+    stopping the server; Ctrl-C raises KeyboardInterrupt as usual; an exception
+    stops it on the way out; SIGKILL is covered by the parent-death signal.
+    """
+    main = threading.current_thread() is threading.main_thread()
+    previous = {s: signal.signal(s, _exit_on_signal) for s in STOP_SIGNALS} if main else {}
     try:
-        yield vis
+        vis = start_visualizer()          # handlers first: no window without them
+        try:
+            yield vis
+        finally:
+            stop_visualizer(vis)
     finally:
-        signal.signal(signal.SIGTERM, previous)
-        stop_visualizer(vis)
+        for s, handler in previous.items():
+            signal.signal(s, handler if handler is not None else signal.SIG_DFL)
 
 
 # ------------------------------------------------------------------- scene
@@ -284,7 +472,7 @@ def present(results, args, out, err):
         with session() as vis:
             return _present(vis, shown, args, out, err)
     except VisualizerUnavailable as exc:
-        print(f"meshcat could not start ({exc}); continuing without animation", file=err)
+        print(f"meshcat {exc.what} ({exc}); continuing without animation", file=err)
         return not (args.html or args.snapshots)
 
 
@@ -313,13 +501,50 @@ def _present(vis, results, args, out, err):
     return ok
 
 
-def wait_for_enter(out):
-    """Keep the server up until Enter or Ctrl-C; never waits without a terminal."""
-    import sys
-    if not sys.stdin or not sys.stdin.isatty():
+PROMPT = "Press Enter (or Ctrl-C) to stop the meshcat server... "
+
+
+class _Interrupted(Exception):
+    """Ctrl-C at the prompt (a private exception: not taken for a Ctrl-C during a run)."""
+
+
+def _interrupt(signum, frame):
+    raise _Interrupted
+
+
+def wait_for_enter(out, stdin=None):
+    """Keep the server up until Enter, end of input or Ctrl-C; never waits without a terminal.
+
+    Not ``input()``: a SIGINT arriving just before it blocks in ``read`` is only
+    handled at the next keystroke. Here the Ctrl-C handler is in place before the
+    prompt is printed, and stdin is polled in steps of 0.25 s, so a signal is
+    handled at once (or within one step) whenever it comes.
+    """
+    stdin = sys.stdin if stdin is None else stdin
+    if not stdin or not stdin.isatty():
         print("meshcat: stdin is not a terminal, not waiting (the server stops now)", file=out)
         return
+    main = threading.current_thread() is threading.main_thread()
+    if os.name != "posix" or not main:    # no select() on a console / no handler off the main thread
+        try:
+            input(PROMPT)
+        except (EOFError, KeyboardInterrupt):
+            print(file=out)
+        return
+    previous = signal.signal(signal.SIGINT, _interrupt)
     try:
-        input("Press Enter (or Ctrl-C) to stop the meshcat server... ")
-    except (EOFError, KeyboardInterrupt):
+        print(PROMPT, end="", file=out, flush=True)
+        fd = stdin.fileno()
+        while True:
+            ready, _, _ = select.select([fd], [], [], 0.25)
+            if ready:
+                data = os.read(fd, 4096)
+                if not data:              # Ctrl-D: end of input
+                    print(file=out)
+                    break
+                if b"\n" in data or b"\r" in data:
+                    break
+    except _Interrupted:
         print(file=out)
+    finally:
+        signal.signal(signal.SIGINT, previous if previous is not None else signal.SIG_DFL)
