@@ -21,6 +21,7 @@ from pathlib import Path
 
 import pytest
 
+from aerial_mobility.course import visualize as vz
 from conftest import ROOT
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
@@ -370,15 +371,19 @@ def test_server_that_never_becomes_ready_does_not_block(tmp_path):
     assert report["left"] == []                               # the fake server was stopped
 
 
-@pytest.mark.parametrize("fault, reason", [("SIGKILL", "it exited with status -9"),
-                                           ("SIGSTOP", "no answer within 2 s")],
+@pytest.mark.parametrize("fault, reason",
+                         [("SIGKILL", "it exited with status -9"),
+                          ("SIGSTOP", f"no answer within {vz.REPLY_TIMEOUT:g} s")],
                          ids=["server-dies", "server-hangs"])
 def test_server_failing_while_the_animation_is_sent_does_not_block(tmp_path, fault, reason):
-    """The real server killed (or frozen) at the 10th scene command, with --no-wait."""
+    """The real server killed (or frozen) at the 10th scene command, with --no-wait.
+
+    The reply timeout stays the default: a shorter one could expire on a loaded
+    machine before the fault.
+    """
     setup = f"""
     from pathlib import Path
     from meshcat.visualizer import ViewerWindow
-    vz.REPLY_TIMEOUT = 2.0
     send, calls = ViewerWindow.send, []
 
     def servers():

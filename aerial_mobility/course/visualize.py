@@ -180,7 +180,8 @@ def _last_line(file):
     file.seek(0)
     lines = [line.strip() for line in file.read().decode(errors="replace").splitlines()]
     last = next((line for line in reversed(lines) if line), "")
-    return last.split(": ", 1)[1] if last.split(":", 1)[0].endswith(("Error", "Exception")) else last
+    kind, _, message = last.partition(": ")
+    return message if kind.endswith(("Error", "Exception")) and message else last
 
 
 def start_visualizer():
@@ -525,7 +526,7 @@ def wait_for_enter(out, stdin=None):
         print("meshcat: stdin is not a terminal, not waiting (the server stops now)", file=out)
         return
     main = threading.current_thread() is threading.main_thread()
-    if os.name != "posix" or not main:    # no select() on a console / no handler off the main thread
+    if os.name != "posix" or not main:    # no select() on a console; no handler off main
         try:
             input(PROMPT)
         except (EOFError, KeyboardInterrupt):
