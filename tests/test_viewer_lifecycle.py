@@ -1,5 +1,10 @@
 """The meshcat server: never outlives its script, never blocks it, listens on loopback only.
 
+The script under test is a small viewer script (``VIEWER``): it calls
+``visualize.present`` as the command line does, with a scene of 60 meshcat boxes in
+place of the simulated runs, so that these tests need none of the student's code
+(they pass in the student release too).
+
 Every process here is started with ``start_new_session=True`` and killed by process
 group in a ``finally``. The tests look only at processes they started: the script,
 and the server found as the script's child in /proc. Waits are polls with a
@@ -27,10 +32,51 @@ from conftest import ROOT
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
                                 reason="reads /proc and uses Linux process controls")
 
-RUN = ["2", "--no-plot", "--setpoint", "1", "1", "--total-time", "0.5"]
 DEADLINE = 60                         # s: generous, for a loaded 2-core machine
 NOT_RESPONDING = re.compile(r"^meshcat server not responding \((.+)\); "
                             r"continuing without animation$")
+
+VIEWER = """
+import sys, types
+from aerial_mobility.course import visualize as vz
+
+
+def boxes(vis, results):
+    \"\"\"The scene: 60 commands, like a short animation; returns its duration (s).\"\"\"
+    import meshcat.geometry as g
+    vis.delete()
+    for i in range(60):
+        vis["boxes"][f"{i:02d}"].set_object(g.Box([0.1, 0.1, 0.1]))
+    return 1.0
+
+
+vz.build_scene = boxes
+# SETUP
+wait = "--no-wait" not in sys.argv
+html = sys.argv[-1] if sys.argv[-1].endswith(".html") else None
+run = types.SimpleNamespace(log=types.SimpleNamespace(t=[0.0]))
+ok = vz.present([run], html=html, wait=wait)
+print("the run goes on", flush=True)
+sys.exit(0 if ok else 1)
+"""
+
+
+def viewer(tmp_path, setup="", fake_python=None):
+    """Write ``VIEWER`` with ``setup`` run first; return its path.
+
+    ``fake_python``: a shell script body; ``sys.executable`` (the interpreter that
+    starts the meshcat server) is pointed at it.
+    """
+    lines = []
+    if fake_python is not None:
+        fake = tmp_path / "fake_python"
+        fake.write_text("#!/bin/sh\n" + fake_python + "\n")
+        fake.chmod(0o755)
+        lines.append(f"sys.executable = {str(fake)!r}")
+    lines.append(textwrap.dedent(setup))
+    path = tmp_path / "viewer.py"
+    path.write_text(VIEWER.replace("# SETUP", "\n".join(lines)))
+    return path
 
 
 # ------------------------------------------------------------------ /proc
@@ -110,7 +156,7 @@ def decode_ipv6(hex_host):
 
 # ---------------------------------------------------------- the script on a terminal
 class OnTerminal:
-    """``python 2d.py ...`` on a pseudo-terminal, in its own session."""
+    """``python viewer.py`` on a pseudo-terminal, in its own session."""
 
     def __init__(self, tmp_path, argv):
         import pty
@@ -186,8 +232,8 @@ def terminal(tmp_path):
         session.close()
 
 
-def test_server_listens_on_loopback_only_and_enter_stops_it(terminal):
-    script = terminal(ROOT / "2d.py", *RUN)
+def test_server_listens_on_loopback_only_and_enter_stops_it(terminal, tmp_path):
+    script = terminal(viewer(tmp_path))
     server = script.at_prompt()
     addresses = listening_addresses(server[0])
     assert len(addresses) >= 2, addresses                 # the web page and the zmq socket
@@ -199,21 +245,22 @@ def test_server_listens_on_loopback_only_and_enter_stops_it(terminal):
     poll(lambda: not alive(server), "the server outlived Enter")
 
 
-def test_ctrl_c_while_waiting_stops_the_server(terminal):
+def test_ctrl_c_while_waiting_stops_the_server(terminal, tmp_path):
     """One SIGINT to the script the moment the prompt shows: a normal end, server stopped."""
-    script = terminal(ROOT / "2d.py", *RUN)
+    script = terminal(viewer(tmp_path))
     server = script.at_prompt()
     os.kill(script.proc.pid, signal.SIGINT)               # the script alone, not its group
     assert script.wait() == 0                             # Ctrl-C at the prompt is a normal end
+    assert b"the run goes on" in script.output
     poll(lambda: not alive(server), "the server outlived Ctrl-C")
     assert b"Traceback" not in script.output
 
 
 @pytest.mark.parametrize("signum", [signal.SIGHUP, signal.SIGQUIT, signal.SIGTERM],
                          ids=lambda s: signal.Signals(s).name)
-def test_stop_signal_while_waiting_stops_the_server(terminal, signum):
+def test_stop_signal_while_waiting_stops_the_server(terminal, tmp_path, signum):
     """Terminal closed (SIGHUP), SIGQUIT, SIGTERM: status 128 + signum, no server left."""
-    script = terminal(ROOT / "2d.py", *RUN)
+    script = terminal(viewer(tmp_path))
     server = script.at_prompt()
     os.kill(script.proc.pid, signum)
     assert script.wait() == 128 + signum
@@ -221,9 +268,9 @@ def test_stop_signal_while_waiting_stops_the_server(terminal, signum):
     assert b"Traceback" not in script.output
 
 
-def test_killed_script_leaves_no_server(terminal):
+def test_killed_script_leaves_no_server(terminal, tmp_path):
     """SIGKILL runs no handler of the script: the server must end by itself."""
-    script = terminal(ROOT / "2d.py", *RUN)
+    script = terminal(viewer(tmp_path))
     server = script.at_prompt()
     os.kill(script.proc.pid, signal.SIGKILL)
     assert script.wait() == -signal.SIGKILL
@@ -305,34 +352,12 @@ def run_reaped(tmp_path, argv, timeout=DEADLINE):
     return out, err, json.loads(report.read_text())
 
 
-def driver(tmp_path, fake_python=None, setup=""):
-    """A script running ``2d.py`` through ``cli.main`` after ``setup``.
-
-    ``fake_python``: a shell script body; ``sys.executable`` (the interpreter that
-    starts the meshcat server) is pointed at it.
-    """
-    lines = ["import os, signal, sys",
-             "from aerial_mobility.course import cli, visualize as vz"]
-    if fake_python is not None:
-        fake = tmp_path / "fake_python"
-        fake.write_text("#!/bin/sh\n" + fake_python + "\n")
-        fake.chmod(0o755)
-        lines.append(f"sys.executable = {str(fake)!r}")
-    lines.append(textwrap.dedent(setup))
-    lines.append(f"sys.exit(cli.main('2d', {RUN + ['--no-wait']!r}))")
-    path = tmp_path / "drive.py"
-    path.write_text("\n".join(lines) + "\n")
-    return path
-
-
 def test_cli_with_visualisation_and_no_wait_leaves_no_server(tmp_path):
     out = tmp_path / "q.html"
-    stdout, stderr, report = run_reaped(tmp_path, [ROOT / "quadrotor.py", "2", "--task",
-                                                   "setpoint", "--no-plot", "--no-wait",
-                                                   "--total-time", "2", "--html", out])
+    stdout, stderr, report = run_reaped(tmp_path, [viewer(tmp_path), "--no-wait", out])
     assert report["status"] == 0, stderr
     assert "meshcat: open http://127.0.0.1:" in stdout
-    assert out.stat().st_size > 100_000
+    assert out.stat().st_size > 100_000 and out.read_text().count('fetch("data:') >= 60
     assert report["left"] == []
 
 
@@ -351,23 +376,24 @@ def test_exception_in_the_session_stops_the_server(tmp_path):
 def test_meshcat_failing_to_start_is_reported_once_and_the_run_completes(tmp_path):
     fake = ('echo "Exception: Could not find an available port in the range: [7000, 8000)" >&2\n'
             "exit 1")
-    stdout, stderr, report = run_reaped(tmp_path, [driver(tmp_path, fake)])
+    stdout, stderr, report = run_reaped(tmp_path, [viewer(tmp_path, fake_python=fake),
+                                                   "--no-wait"])
     assert report["status"] == 0, stderr
     assert stderr.strip().splitlines() == [
         "meshcat could not start (Could not find an available port in the range: "
         "[7000, 8000)); continuing without animation"]
-    assert "setpoint_1_1" in stdout                           # the table was printed
+    assert "the run goes on" in stdout
     assert report["left"] == []
 
 
 def test_server_that_never_becomes_ready_does_not_block(tmp_path):
     """A server that never prints its URLs: a bounded wait, one line, the run completes."""
-    stdout, stderr, report = run_reaped(
-        tmp_path, [driver(tmp_path, "exec sleep 60", "vz.START_TIMEOUT = 2.0")])
+    script = viewer(tmp_path, "vz.START_TIMEOUT = 2.0", fake_python="exec sleep 60")
+    stdout, stderr, report = run_reaped(tmp_path, [script, "--no-wait"])
     assert report["status"] == 0, stderr
     [line] = stderr.strip().splitlines()
     assert NOT_RESPONDING.match(line).group(1) == "not ready after 2 s", line
-    assert "setpoint_1_1" in stdout
+    assert "the run goes on" in stdout
     assert report["left"] == []                               # the fake server was stopped
 
 
@@ -382,6 +408,7 @@ def test_server_failing_while_the_animation_is_sent_does_not_block(tmp_path, fau
     machine before the fault.
     """
     setup = f"""
+    import os, signal
     from pathlib import Path
     from meshcat.visualizer import ViewerWindow
     send, calls = ViewerWindow.send, []
@@ -397,7 +424,7 @@ def test_server_failing_while_the_animation_is_sent_does_not_block(tmp_path, fau
 
     def faulty_send(self, command):
         calls.append(command)
-        if len(calls) == 10:
+        if len(calls) == 10:                              # mid-scene: 61 commands
             for pid in servers():
                 os.kill(pid, signal.{fault})
                 print("fault:", pid, flush=True)
@@ -405,10 +432,10 @@ def test_server_failing_while_the_animation_is_sent_does_not_block(tmp_path, fau
 
     ViewerWindow.send = faulty_send
     """
-    stdout, stderr, report = run_reaped(tmp_path, [driver(tmp_path, setup=setup)])
+    stdout, stderr, report = run_reaped(tmp_path, [viewer(tmp_path, setup), "--no-wait"])
     assert "fault:" in stdout, stdout                     # the server was hit mid-scene
     assert report["status"] == 0, stderr
     [line] = stderr.strip().splitlines()
     assert NOT_RESPONDING.match(line).group(1) == reason, line
-    assert "setpoint_1_1" in stdout
+    assert "the run goes on" in stdout
     assert report["left"] == []
