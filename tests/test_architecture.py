@@ -15,6 +15,7 @@ LAYERS = {
     "course.batch": 3, "course.experiments": 4, "course.sweep": 5, "course.plotting": 5,
     "course.visualize": 6, "course.jobs": 7, "course.cli": 8, "course.report": 8,
     "instructor.vectorized": 3,
+    "course.meshcat_server": 0,          # run as a file by visualize: the server process
 }
 
 

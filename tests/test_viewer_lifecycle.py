@@ -373,7 +373,7 @@ def test_exception_in_the_session_stops_the_server(tmp_path):
     assert report["left"] == []
 
 
-def test_meshcat_failing_to_start_is_reported_once_and_the_run_completes(tmp_path):
+def test_server_failing_to_start_is_one_line_and_the_run_goes_on(tmp_path):
     fake = ('echo "Exception: Could not find an available port in the range: [7000, 8000)" >&2\n'
             "exit 1")
     stdout, stderr, report = run_reaped(tmp_path, [viewer(tmp_path, fake_python=fake),

@@ -1,6 +1,7 @@
 """meshcat: offline HTML and snapshots (the server's lifecycle: test_viewer_lifecycle.py)."""
 import re
 import base64
+import sys
 
 import umsgpack
 
@@ -79,6 +80,26 @@ def test_three_snapshots_differ_and_show_the_vehicle(html, tmp_path):
             assert np.abs(images[i] - images[j]).mean() > 1e-4, (i, j)
     # the trail (the run's colour too) grows behind the vehicle
     assert orange_counts[0] < orange_counts[2]
+
+
+@pytest.mark.A2
+def test_meshcat_failing_to_start_is_reported_once_and_the_run_completes(monkeypatch, capsys,
+                                                                         tmp_path):
+    import meshcat
+    monkeypatch.chdir(tmp_path)
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("Could not find an available port in the range: [7000, 8000)")
+
+    monkeypatch.setattr(meshcat, "Visualizer", broken)
+    status = cli.main("2d", ["2", "--no-plot", "--no-wait", "--setpoint", "1", "1",
+                             "--total-time", "1"])
+    captured = capsys.readouterr()
+    sys.stderr.write(captured.err)   # in the release, a stub's one line names the problem
+    assert status == 0
+    assert captured.err.count("meshcat could not start") == 1
+    assert "available port" in captured.err
+    assert "setpoint_1_1" in captured.out                    # the table was printed
 
 
 @pytest.mark.A2
