@@ -1,7 +1,10 @@
-"""Shared helpers: run the two scripts as a student would (in a scratch directory)."""
+"""Shared helpers: run the two scripts as a student would (in a scratch directory),
+and the grading hooks (problem markers, weights, time limits, results for the grader)."""
+import importlib.machinery
 import json
 import os
 import re
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -11,9 +14,34 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
+# ------------------------------------------------------- the project's own package
+class _PinnedPackage:
+    """Import ``aerial_mobility`` and every module of it from ROOT, never from another
+    installed copy (an editable install elsewhere would otherwise supply the modules that
+    ROOT lacks, e.g. the instructor-only ones in a student release)."""
+
+    @classmethod
+    def find_spec(cls, fullname, path=None, target=None):
+        if fullname != "aerial_mobility" and not fullname.startswith("aerial_mobility."):
+            return None
+        parent = fullname.rpartition(".")[0]
+        where = [str(ROOT)] if not parent else [str(ROOT / Path(*parent.split(".")))]
+        spec = importlib.machinery.PathFinder.find_spec(fullname, where)
+        if spec is None:
+            raise ModuleNotFoundError(f"No module named {fullname!r} in {ROOT}", name=fullname)
+        return spec
+
+
+if str(ROOT) not in sys.path[:1]:
+    sys.path.insert(0, str(ROOT))
+sys.meta_path.insert(0, _PinnedPackage)
+
+
 def run_script(script, *args, cwd, timeout=300):
     """Run ``python <script> args`` with ``cwd`` as working directory; stdin closed."""
-    env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT))
+    extra = os.environ.get("PYTHONPATH")
+    env = dict(os.environ, MPLBACKEND="Agg",
+               PYTHONPATH=os.pathsep.join([str(ROOT)] + ([extra] if extra else [])))
     env.pop("DISPLAY", None)
     proc = subprocess.run([sys.executable, str(ROOT / script), *map(str, args)],
                           cwd=cwd, env=env, capture_output=True, text=True,
@@ -29,46 +57,142 @@ def run(tmp_path):
 
 
 # ----------------------------------------------------------------- grading
-# Tests of a student problem carry its marker (A1 ... B3): `pytest -m A2` checks Problem A-2.
-# A test may rely on earlier problems too (A-2's tests fly the A-1 model).
+# A test of a student problem carries its marker with an explicit weight (points):
+#     @pytest.mark.A2(weight=1.5)           optional: timeout=SECONDS (default below)
+# `pytest -m A2` checks Problem A-2. Markers go only on tests of the student's own
+# functions; tests of the tools around them (meshcat, terminals, Chromium, the command
+# line) carry none. An unmarked test that needs a problem not implemented yet is skipped.
 PROBLEM_MARKERS = ("A1", "A2", "A3", "A4", "A5", "B1", "B2", "B3")
+DEFAULT_TIMEOUT = 60.0            # seconds per graded test (an endless loop loses that test)
 STUB = re.compile(r"Problem ([AB]-\d)(?: \(([^)]+)\))?: complete ([\w.]+)(?: \(([^)]+)\))?")
+#: Set by the grader: the file descriptor of its results pipe.
+CHANNEL_ENV = "AM_GRADE_FD"
+
+
+class TestTimeLimit(BaseException):
+    """A graded test ran past its time limit (a BaseException, so that neither the test
+    nor hypothesis takes it for an ordinary failure to retry)."""
+
+
+def problem_of(item):
+    """``(marker name, weight, timeout)`` of a graded test, or None."""
+    marks = [m for m in item.iter_markers() if m.name in PROBLEM_MARKERS]
+    if not marks:
+        return None
+    if len({m.name for m in marks}) > 1:
+        raise pytest.UsageError(f"{item.nodeid}: graded for several problems "
+                                f"{sorted({m.name for m in marks})}")
+    mark = marks[0]
+    weight = mark.kwargs.get("weight", mark.args[0] if mark.args else None)
+    if not isinstance(weight, (int, float)) or weight <= 0:
+        raise pytest.UsageError(f"{item.nodeid}: @pytest.mark.{mark.name} needs a positive "
+                                "weight, e.g. @pytest.mark.A2(weight=1.5)")
+    return mark.name, float(weight), float(mark.kwargs.get("timeout", DEFAULT_TIMEOUT))
 
 
 def pytest_configure(config):
     for name in PROBLEM_MARKERS:
-        config.addinivalue_line("markers", f"{name}: a test of Problem {name[0]}-{name[1]}")
+        config.addinivalue_line(
+            "markers", f"{name}(weight, timeout=None): a test of Problem {name[0]}-{name[1]} "
+                       "worth `weight` points")
+    fd = os.environ.pop(CHANNEL_ENV, None)        # not passed on to the scripts tests run
+    if fd is not None:
+        channel = os.fdopen(int(fd), "w", buffering=1)
+        os.set_inheritable(channel.fileno(), False)
+        config.stash[_CHANNEL] = channel
+
+
+_CHANNEL = pytest.StashKey[object]()
+
+
+def _send(config, **record):
+    channel = config.stash.get(_CHANNEL, None)
+    if channel is not None:
+        channel.write(json.dumps(record) + "\n")
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        problem_of(item)                           # a graded test without weight: usage error
+
+
+def pytest_collection_finish(session):
+    graded = {}
+    for item in session.items:
+        info = problem_of(item)
+        if info:
+            graded[item.nodeid] = {"problem": f"{info[0][0]}-{info[0][1]}", "weight": info[1]}
+    _send(session.config, collected=graded)
+
+
+def _alarm(signum, frame):
+    raise TestTimeLimit("time limit reached")
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_call(item):
+    """A graded test gets its own time limit (SIGALRM; the main thread only)."""
+    info = problem_of(item)
+    if info is None or not hasattr(signal, "setitimer"):
+        yield
+        return
+    previous = signal.signal(signal.SIGALRM, _alarm)
+    signal.setitimer(signal.ITIMER_REAL, info[2], 1.0)   # again every 1 s if swallowed
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def _first_line(report):
+    text = str(report.longrepr) if report.longrepr is not None else ""
+    if isinstance(report.longrepr, tuple):             # a skip: (file, line, reason)
+        text = report.longrepr[2]
+    for line in text.splitlines():
+        line = line.strip()
+        if line.startswith("E "):
+            return line[1:].strip()[:200]
+    lines = [l.strip() for l in text.splitlines() if l.strip()]
+    return (lines[-1] if lines else "")[:200]
 
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_makereport(item, call):
-    """A test that hits a stub reports 'Problem A-2 not implemented yet' as its reason."""
+    """A test that hits a stub reports 'Problem A-2 not implemented yet' as its reason;
+    an ungraded one (a test of the tools around the student's code) is then skipped."""
     outcome = yield
     report = outcome.get_result()
+    info = problem_of(item)
     if report.failed and call.excinfo is not None:
-        text = "\n".join([str(call.excinfo.value), str(report.longrepr)]
-                         + [content for _, content in report.sections])
-        match = STUB.search(text)
-        if match:
-            where = f", {match.group(4)}" if match.group(4) else ""
-            report.longrepr = (f"Problem {match.group(1)} not implemented yet "
-                               f"(complete {match.group(3)}{where})")
-    if report.when == "call" or (report.when == "setup" and not report.passed):
-        results = item.config.stash.setdefault(_RESULTS, {})
-        markers = [m.name for m in item.iter_markers() if m.name in PROBLEM_MARKERS]
-        results[item.nodeid] = {"markers": markers, "outcome": report.outcome}
-
-
-_RESULTS = pytest.StashKey[dict]()
+        if call.excinfo.errisinstance(TestTimeLimit):
+            report.longrepr = (f"time limit of {info[2]:g} s reached (an endless loop?)"
+                               if info else "time limit reached")
+        else:
+            text = "\n".join([str(call.excinfo.value), str(report.longrepr)]
+                             + [content for _, content in report.sections])
+            match = STUB.search(text)
+            if match:
+                where = f", {match.group(4)}" if match.group(4) else ""
+                reason = (f"Problem {match.group(1)} not implemented yet "
+                          f"(complete {match.group(3)}{where})")
+                if info is None:
+                    report.outcome = "skipped"
+                    report.longrepr = (str(item.path), item.location[1] or 0,
+                                       f"Skipped: needs {reason}")
+                else:
+                    report.longrepr = reason
+    if info and (report.when == "call" or (report.when == "setup" and not report.passed)
+                 or (report.when == "teardown" and report.failed)):
+        _send(item.config, nodeid=item.nodeid, when=report.when, outcome=report.outcome,
+              reason="" if report.passed else _first_line(report))
 
 
 def pytest_sessionfinish(session):
-    """With AM_GRADE_RESULTS set (by `python -m aerial_mobility.instructor.grade`), write the outcomes."""
-    path = os.environ.get("AM_GRADE_RESULTS")
-    if not path:
-        return
-    import aerial_mobility
-    package = Path(aerial_mobility.__file__).resolve().parent
-    data = {"package": str(package), "project": str(ROOT),
-            "results": session.config.stash.get(_RESULTS, {})}
-    Path(path).write_text(json.dumps(data))
+    """For the grader: where each module of the package was imported from."""
+    modules = {name: getattr(module, "__file__", None) for name, module in list(sys.modules.items())
+               if name == "aerial_mobility" or name.startswith("aerial_mobility.")}
+    _send(session.config, modules=modules, root=str(ROOT), done=True)
+    channel = session.config.stash.get(_CHANNEL, None)
+    if channel is not None:
+        channel.close()

@@ -22,12 +22,14 @@ def check_json(path, script, question, n_runs):
     return data
 
 
-PROBLEM_OF = {("2d.py", 2): "A2", ("2d.py", 3): "A3", ("2d.py", 4): "A4", ("2d.py", 5): "A5",
-              ("quadrotor.py", 2): "B2", ("quadrotor.py", 3): "B3"}
+# each question end to end is a (small) part of its problem's points
+PROBLEM_OF = {("2d.py", 2): ("A2", 1.5), ("2d.py", 3): ("A3", 0.5), ("2d.py", 4): ("A4", 1),
+              ("2d.py", 5): ("A5", 0.25), ("quadrotor.py", 2): ("B2", 1.5),
+              ("quadrotor.py", 3): ("B3", 1)}
 
 
 @pytest.mark.parametrize("script, question", [
-    pytest.param(*key, marks=getattr(pytest.mark, PROBLEM_OF[key]), id=f"{key[0]}-{key[1]}")
+    pytest.param(*key, marks=getattr(pytest.mark, PROBLEM_OF[key][0])(weight=PROBLEM_OF[key][1]), id=f"{key[0]}-{key[1]}")
     for key in sorted(EXPECTED_RUNS)])
 def test_question_runs_end_to_end(run, tmp_path, script, question):
     out = tmp_path / "runs.json"
@@ -39,7 +41,6 @@ def test_question_runs_end_to_end(run, tmp_path, script, question):
         assert entry["variant"] in proc.stdout
 
 
-@pytest.mark.A2
 def test_same_seed_prints_the_same_and_another_seed_differs(run):
     a = run("2d.py", "2", "--no-vis", "--no-plot", "--setpoint", "1", "0.5")
     b = run("2d.py", "2", "--no-vis", "--no-plot", "--setpoint", "1", "0.5")
@@ -49,7 +50,6 @@ def test_same_seed_prints_the_same_and_another_seed_differs(run):
     assert a.stdout.split("\n", 1)[1] != c.stdout.split("\n", 1)[1]
 
 
-@pytest.mark.A2
 def test_zero_step_axis_shows_a_dash_and_null(run, tmp_path):
     out = tmp_path / "r.json"
     proc = run("2d.py", "2", "--no-vis", "--no-plot", "--setpoint", "1", "0", "--json", out)
@@ -61,7 +61,6 @@ def test_zero_step_axis_shows_a_dash_and_null(run, tmp_path):
     assert "—" in proc.stdout
 
 
-@pytest.mark.B3
 def test_variant_options_select_one_run(run, tmp_path):
     out = tmp_path / "r.json"
     proc = run("quadrotor.py", "3", "--no-vis", "--no-plot", "--task", "spiral", "--controller",
@@ -72,7 +71,6 @@ def test_variant_options_select_one_run(run, tmp_path):
     assert entry["params"]["controller"] == "l1"
 
 
-@pytest.mark.A4
 def test_figures_are_saved_with_question_and_variant_names(run, tmp_path):
     proc = run("2d.py", "4", "--no-vis")
     assert proc.returncode == 0, proc.stderr
@@ -82,7 +80,6 @@ def test_figures_are_saved_with_question_and_variant_names(run, tmp_path):
     assert all((tmp_path / "figures" / n).stat().st_size > 20_000 for n in names)
 
 
-@pytest.mark.B2
 def test_3d_figure_is_named_by_variant(run, tmp_path):
     proc = run("quadrotor.py", "2", "--no-vis", "--task", "spiral", "--gains", "5", "3", "100", "20")
     assert proc.returncode == 0, proc.stderr

@@ -80,7 +80,6 @@ def test_bad_invocation_exits_2_with_one_line(vehicle, argv, named, capsys, tmp_
     assert not list(tmp_path.iterdir())               # nothing was run or written
 
 
-@pytest.mark.A3
 def test_undetectable_Q_on_the_command_line(capsys):
     with pytest.raises(SystemExit) as exit_info:
         cli.main("2d", ["3", "--Q", "0", "1", "1", "1", "1", "1"])
@@ -102,7 +101,6 @@ def test_bad_invocation_as_a_process(run, script, args):
     assert proc.stdout == ""
 
 
-@pytest.mark.A2
 def test_diverging_run_is_reported_and_the_others_go_on(run, tmp_path):
     """Attitude gains far too low: the planar vehicle flips; named step, time, quantity."""
     out = tmp_path / "r.json"
@@ -120,7 +118,6 @@ def test_diverging_run_is_reported_and_the_others_go_on(run, tmp_path):
     assert all(v is None for v in entry["metrics"]["rise_time"].values())
 
 
-@pytest.mark.B2
 def test_runaway_attitude_gains_stop_the_run_cleanly(run):
     proc = run("quadrotor.py", "2", "--no-vis", "--no-plot", "--task", "setpoint",
                "--gains", "10", "10", "200000", "0")
@@ -130,7 +127,6 @@ def test_runaway_attitude_gains_stop_the_run_cleanly(run):
     assert "nan" not in proc.stdout.lower()
 
 
-@pytest.mark.B1
 def test_non_finite_state_names_step_time_and_quantity():
     from aerial_mobility.course.simulation import simulate
     from aerial_mobility.trajectories import Setpoint
@@ -144,7 +140,6 @@ def test_non_finite_state_names_step_time_and_quantity():
     assert len(log.t) == 6 and np.all(np.isfinite(log.p))
 
 
-@pytest.mark.A2
 def test_one_diverged_run_does_not_stop_the_question(monkeypatch, capsys, tmp_path):
     from aerial_mobility.course import experiments as ex
     monkeypatch.chdir(tmp_path)
@@ -168,7 +163,7 @@ rotor_forces = st.lists(st.floats(-0.5, 0.5, allow_nan=False), min_size=4, max_s
 
 @settings(max_examples=60, deadline=None, derandomize=True)
 @given(st.lists(rotor_forces, min_size=1, max_size=40), st.integers(0, 2**32 - 1))
-@pytest.mark.B1
+@pytest.mark.B1(weight=1.5)
 def test_random_rotor_inputs_keep_the_quaternion_unit_and_u_clipped(inputs, seed):
     robot = Quadrotor(seed=seed)
     for u in inputs:
@@ -182,7 +177,7 @@ def test_random_rotor_inputs_keep_the_quaternion_unit_and_u_clipped(inputs, seed
 
 @settings(max_examples=60, deadline=None, derandomize=True)
 @given(st.lists(st.floats(-1.0, 1.0, allow_nan=False), min_size=2, max_size=2))
-@pytest.mark.A1
+@pytest.mark.A1(weight=0.5)
 def test_planar_dynamics_stores_the_clipped_u(u):
     robot = Quadrotor_2D(seed=0)
     robot.dynamics(np.array(u))
@@ -190,7 +185,6 @@ def test_planar_dynamics_stores_the_clipped_u(u):
     np.testing.assert_array_equal(robot.u, np.clip(u, robot.umin, robot.umax))
 
 
-@pytest.mark.B2
 def test_ctrl_c_during_a_run_ends_with_one_line(tmp_path):
     import os
     import signal

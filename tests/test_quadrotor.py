@@ -29,7 +29,7 @@ def test_parameters_and_actuation_are_the_assignments():
     assert r.total_step == int(3 * math.pi / 0.01 + 1)
 
 
-@pytest.mark.B1
+@pytest.mark.B1(weight=1.5)
 def test_hover_holds_with_noise_off():
     r = quiet(Quadrotor())
     for _ in range(300):
@@ -37,7 +37,7 @@ def test_hover_holds_with_noise_off():
     np.testing.assert_allclose(r.p, 0, atol=1e-12)
 
 
-@pytest.mark.B2
+@pytest.mark.B2(weight=0.5)
 def test_cascaded_control_holds_hover():
     r = quiet(Quadrotor())
     for _ in range(300):                              # |n| = 0: vertical f_d, no NaN
@@ -46,7 +46,7 @@ def test_cascaded_control_holds_hover():
     np.testing.assert_allclose(r.q, [1, 0, 0, 0], atol=1e-10)
 
 
-@pytest.mark.B2
+@pytest.mark.B2(weight=0.5)
 def test_pure_vertical_commands_do_not_divide_by_zero():
     r = quiet(Quadrotor())
     with np.errstate(all="raise"):
@@ -54,7 +54,7 @@ def test_pure_vertical_commands_do_not_divide_by_zero():
     assert np.all(np.isfinite(u)) and u.sum() > r.m * r.g
 
 
-@pytest.mark.B2
+@pytest.mark.B2(weight=0.5)
 def test_yaw_only_setpoint_turns_about_z_without_moving():
     r = quiet(Quadrotor())
     for _ in range(400):
@@ -67,7 +67,7 @@ def test_yaw_only_setpoint_turns_about_z_without_moving():
     assert abs(r.p[2]) < 2e-3
 
 
-@pytest.mark.B2
+@pytest.mark.B2(weight=0.5)
 def test_setpoint_is_reached():
     r = quiet(Quadrotor())
     p_d = np.array([1.0, 1.0, 1.0])
@@ -76,7 +76,7 @@ def test_setpoint_is_reached():
     np.testing.assert_allclose(r.p, p_d, atol=1e-3)
 
 
-@pytest.mark.B3
+@pytest.mark.B3(weight=1)
 def test_integral_control_removes_the_constant_disturbance_offset():
     integral = ex.execute(ex.q3_3d("setpoint", "integral", "constant"), noise=False)
     cascaded = ex.execute(ex.q3_3d("setpoint", "cascaded", "constant"), noise=False)
@@ -92,7 +92,7 @@ def test_integral_control_removes_the_constant_disturbance_offset():
     np.testing.assert_allclose(integral.log.d_hat[-1], [0.5, 0.5, 1.0], atol=0.02)
 
 
-@pytest.mark.B3
+@pytest.mark.B3(weight=1)
 def test_l1_beats_integral_on_the_spiral_with_time_variant_disturbance():
     results = {c: ex.execute(ex.q3_3d("spiral", c, "time"), seed=11) for c in ("integral", "l1")}
     for r in results.values():
@@ -101,7 +101,7 @@ def test_l1_beats_integral_on_the_spiral_with_time_variant_disturbance():
     assert results["l1"].metrics["rmse"]["combined"] < results["integral"].metrics["rmse"]["combined"]
 
 
-@pytest.mark.B3
+@pytest.mark.B3(weight=1)
 def test_l1_estimate_tracks_the_disturbance():
     result = ex.execute(ex.q3_3d("setpoint", "l1", "time"), noise=False)
     d = ex.time_variant_disturbance(result.log.t)
@@ -109,7 +109,7 @@ def test_l1_estimate_tracks_the_disturbance():
     assert np.max(np.abs(result.log.d_hat[late] - d[late])) < 0.2
 
 
-@pytest.mark.B3
+@pytest.mark.B3(weight=0.5)
 def test_best_ki_is_the_lowest_spiral_rmse_of_the_three():
     rmse = {ki: ex.execute(ex.q3_3d("spiral", "integral", "constant", ki)).metrics["rmse"]["combined"]
             for ki in ex.KI_VALUES}
@@ -128,7 +128,7 @@ def test_adaptive_parameters_are_checked():
         r.K_I = -2
 
 
-@pytest.mark.B2
+@pytest.mark.B2(weight=0.25)
 @pytest.mark.parametrize("seed", range(6))
 def test_desired_attitude_puts_the_thrust_axis_on_f_d_whatever_the_yaw(seed):
     """SPEC section 3: R_d e3 = z_d. At an attitude whose body z is already z_d, the

@@ -30,7 +30,7 @@ def test_B_and_its_inverse_are_consistent():
     assert T == pytest.approx(0.3) and tau == pytest.approx(0.0325 * 0.1)
 
 
-@pytest.mark.A1
+@pytest.mark.A1(weight=0.5)
 def test_hover_with_noise_off_stays_at_hover():
     r = quiet(Quadrotor_2D())
     for _ in range(500):
@@ -42,8 +42,8 @@ def test_hover_with_noise_off_stays_at_hover():
 
 @pytest.mark.parametrize("controller", [
     pytest.param(lambda r: r.cascaded_control(np.zeros(2), np.zeros(2), np.zeros(2)),
-                 marks=pytest.mark.A2, id="cascaded"),
-    pytest.param(lambda r: r.linear_control(np.zeros(2)), marks=pytest.mark.A3, id="lqr")])
+                 marks=pytest.mark.A2(weight=1.5), id="cascaded"),
+    pytest.param(lambda r: r.linear_control(np.zeros(2)), marks=pytest.mark.A3(weight=0.5), id="lqr")])
 def test_hover_controllers_keep_hover(controller):
     r = quiet(Quadrotor_2D())
     for _ in range(200):
@@ -52,14 +52,14 @@ def test_hover_controllers_keep_hover(controller):
     np.testing.assert_allclose(r.u, [r.m * r.g / 2] * 2, rtol=1e-12)
 
 
-@pytest.mark.A1
+@pytest.mark.A1(weight=0.5)
 def test_dynamics_clips_and_stores_u():
     r = quiet(Quadrotor_2D())
     r.dynamics([-1.0, 10.0])
     np.testing.assert_array_equal(r.u, [0.0, r.umax])
 
 
-@pytest.mark.A1
+@pytest.mark.A1(weight=0.5)
 def test_same_seed_same_noise_and_reset():
     a, b = Quadrotor_2D(seed=7), Quadrotor_2D(seed=7)
     for _ in range(50):
@@ -75,34 +75,27 @@ def test_same_seed_same_noise_and_reset():
     np.testing.assert_array_equal(a.v, c.v)
 
 
-def numerical_hover_model(robot, h=1e-6):
-    """(A, B) of the hover linearisation, by central differences of the robot's own model.
-
-    Independent of lqr_hover_model: one Euler step gives x' = (x_next - x) / dt exactly;
-    inputs are [T/m - g, tau/J] as in the assignment.
-    """
+def numerical_hover_model(g=9.81, h=1e-6):
+    """(A, B) of the hover linearisation, by central differences of the planar equations
+    (SPEC section 1) written out here: independent of lqr_hover_model and of the A-1
+    dynamics, so that this A-3 test checks A-3 alone. Inputs are [T/m - g, tau/J]."""
     def xdot(x, U):
-        robot.reset()
-        robot.sigma_t = robot.sigma_r = 0.0
-        robot.p, robot.v = x[:2].copy(), x[2:4].copy()
-        robot.theta, robot.omega = x[4], x[5]
-        robot.umin, robot.umax = -np.inf, np.inf          # no clipping while probing
-        before = x.copy()
-        robot.dynamics(robot.B_inv @ np.array([robot.m * (U[0] + robot.g), robot.J * U[1]]))
-        after = np.array([*robot.p, *robot.v, robot.theta, robot.omega])
-        return (after - before) / robot.dt
+        _, _, vx, vy, theta, omega = x
+        thrust = U[0] + g                                   # T/m
+        return np.array([vx, vy, -thrust * np.sin(theta), thrust * np.cos(theta) - g,
+                         omega, U[1]])
     x0, U0 = np.zeros(6), np.zeros(2)
     jacobian_x = [(xdot(x0 + h * e, U0) - xdot(x0 - h * e, U0)) / (2 * h) for e in np.eye(6)]
     jacobian_u = [(xdot(x0, U0 + h * e) - xdot(x0, U0 - h * e)) / (2 * h) for e in np.eye(2)]
     return np.column_stack(jacobian_x), np.column_stack(jacobian_u)
 
 
-@pytest.mark.A3
+@pytest.mark.A3(weight=1)
 def test_lqr_gain_equals_an_independent_riccati_solution():
     r = Quadrotor_2D()
     r.Q_lqr = np.diag([3.0, 5.0, 1.0, 2.0, 0.5, 0.2])
     r.R_lqr = np.diag([0.7, 0.01])
-    A, B = numerical_hover_model(Quadrotor_2D())
+    A, B = numerical_hover_model()
     P = scipy.linalg.solve_continuous_are(A, B, r.Q_lqr, r.R_lqr)
     K = np.linalg.solve(r.R_lqr, B.T @ P)
     np.testing.assert_allclose(r.K_lqr, K, rtol=1e-6, atol=1e-6)
@@ -110,20 +103,34 @@ def test_lqr_gain_equals_an_independent_riccati_solution():
     np.testing.assert_allclose(lqr_hover_model(9.81)[1], B, atol=1e-6)
 
 
-@pytest.mark.A3
+@pytest.mark.A3(weight=0.5)
 def test_lqr_gain_is_computed_once_per_weights(monkeypatch):
+    """At most one Riccati solve per (Q, R): control.lqr or scipy's solver directly."""
     import control
-    calls = []
-    real = control.lqr
-    monkeypatch.setattr(control, "lqr", lambda *a: calls.append(1) or real(*a))
+    calls, depth = [], [0]
+
+    def counted(real):
+        def solve(*args, **kwargs):
+            if depth[0] == 0:                      # control.lqr calls scipy's solver inside
+                calls.append(1)
+            depth[0] += 1
+            try:
+                return real(*args, **kwargs)
+            finally:
+                depth[0] -= 1
+        return solve
+    monkeypatch.setattr(control, "lqr", counted(control.lqr))
+    monkeypatch.setattr(scipy.linalg, "solve_continuous_are",
+                        counted(scipy.linalg.solve_continuous_are))
     r = quiet(Quadrotor_2D())
-    for _ in range(100):
-        r.dynamics(r.linear_control(np.ones(2)))
-    assert len(calls) == 1
+    for k in range(100):                            # the state moves, the weights do not
+        r.p, r.theta = np.array([0.01 * k, 0.0]), 0.001 * k
+        r.linear_control(np.ones(2))
+    assert len(calls) <= 1
     r.R_lqr = [2.0, 0.01]
-    r.dynamics(r.linear_control(np.ones(2)))
-    r.dynamics(r.linear_control(np.ones(2)))
-    assert len(calls) == 2
+    r.linear_control(np.ones(2))
+    r.linear_control(np.ones(2))
+    assert len(calls) <= 2
 
 
 @pytest.mark.parametrize("name, value, reason", [
@@ -141,7 +148,7 @@ def test_bad_attributes_raise_value_error_with_the_reason(name, value, reason):
         setattr(r, name, value)
 
 
-@pytest.mark.A3
+@pytest.mark.A3(weight=0.5)
 def test_weights_without_a_stabilising_gain_are_refused_when_set():
     r = Quadrotor_2D()
     K = r.K_lqr.copy()

@@ -8,7 +8,6 @@ import pytest
 from aerial_mobility.course import experiments as ex
 
 
-@pytest.mark.A2
 def test_seeds_give_mean_and_std(run, tmp_path):
     out = tmp_path / "s.json"
     proc = run("2d.py", "2", "--no-vis", "--no-plot", "--seeds", "8", "--json", out)
@@ -26,7 +25,6 @@ def test_seeds_give_mean_and_std(run, tmp_path):
     assert abs(data[0]["metrics"]["rmse"]["combined"] - single) < 0.05 * single
 
 
-@pytest.mark.B2
 def test_sweep_heat_map_and_best_cell(run, tmp_path):
     out = tmp_path / "sweep.json"
     proc = run("quadrotor.py", "2", "--task", "spiral", "--no-vis", "--sweep", "K_P=2:8:3",
@@ -53,14 +51,12 @@ def test_sweep_heat_map_and_best_cell(run, tmp_path):
     assert len(heat_maps) == 1 and heat_maps[0].stat().st_size > 10_000
 
 
-@pytest.mark.A2
 def test_setpoint_sweep_compares_rise_time(run, tmp_path):
     proc = run("2d.py", "2", "--no-vis", "--no-plot", "--sweep", "K_P=2:8:4", "--seeds", "2")
     assert proc.returncode == 0, proc.stderr
     assert "rise time" in proc.stdout and "K_P = 8" in proc.stdout
 
 
-@pytest.mark.B3
 def test_without_the_vectorised_module_the_batch_loops_over_scalar_seeds(monkeypatch):
     """The student release has no aerial_mobility.instructor.vectorized: --seeds and --sweep still work."""
     from aerial_mobility.course import batch as batch_module

@@ -10,7 +10,7 @@ from aerial_mobility.trajectories import (Figure8, NaiveLine, RestToRest, Setpoi
 
 
 @pytest.mark.parametrize("T", [2.0, 2 * math.pi])
-@pytest.mark.A5
+@pytest.mark.A5(weight=0.5)
 def test_polynomial_meets_its_nine_boundary_conditions(T):
     traj = RestToRest(T)
     at_start = [float(traj.scalar(0.0, k)) for k in range(4)]       # p, v, a, jerk at 0
@@ -28,10 +28,10 @@ def _finite_difference(f, t, h=1e-5):
 
 
 @pytest.mark.parametrize("make", [   # built in the test: a stub must not break collection
-    pytest.param(Figure8, marks=pytest.mark.A4, id="figure8"),
-    pytest.param(Spiral, marks=pytest.mark.B2, id="spiral"),
-    pytest.param(lambda: RestToRest(2.0), marks=pytest.mark.A5, id="poly2"),
-    pytest.param(lambda: RestToRest(2 * math.pi), marks=pytest.mark.A5, id="poly2pi")])
+    pytest.param(Figure8, marks=pytest.mark.A4(weight=1), id="figure8"),
+    pytest.param(Spiral, marks=pytest.mark.B2(weight=0.5), id="spiral"),
+    pytest.param(lambda: RestToRest(2.0), marks=pytest.mark.A5(weight=0.25), id="poly2"),
+    pytest.param(lambda: RestToRest(2 * math.pi), marks=pytest.mark.A5(weight=0.25), id="poly2pi")])
 def test_each_derivative_is_the_derivative_of_the_one_before(make):
     traj = make()
     t = np.linspace(0.1, 1.9, 37)
@@ -42,7 +42,7 @@ def test_each_derivative_is_the_derivative_of_the_one_before(make):
                                    err_msg=f"d{lower}/dt")
 
 
-@pytest.mark.A4
+@pytest.mark.A4(weight=1)
 def test_figure8_positions():
     ref = Figure8().update(np.array([0.0, math.pi / 2]))
     np.testing.assert_allclose(ref.p, [[0.0, 0.5 * math.cos(math.pi / 2)],
@@ -50,7 +50,7 @@ def test_figure8_positions():
     np.testing.assert_allclose(ref.v[0], [1.0, -1.0], atol=1e-15)
 
 
-@pytest.mark.B2
+@pytest.mark.B2(weight=0.5)
 def test_spiral_positions():
     ref = Spiral().update(math.pi / 4)
     np.testing.assert_allclose(ref.p, [1.0, -1.0, math.pi / 8], atol=1e-15)
@@ -65,7 +65,7 @@ def test_setpoint_and_naive_references():
     assert ref.p.shape == (3, 2) and np.all(ref.v == 0)
 
 
-@pytest.mark.A5
+@pytest.mark.A5(weight=0.5)
 def test_flatness_at_hover_and_in_a_steady_turn():
     theta, omega_d, tau_d = flatness_2d(np.zeros(2), np.zeros(2), np.zeros(2), 9.81)
     assert theta == 0 and omega_d == 0 and tau_d == 0
@@ -74,7 +74,7 @@ def test_flatness_at_hover_and_in_a_steady_turn():
     assert theta == pytest.approx(-math.pi / 4)
 
 
-@pytest.mark.A5
+@pytest.mark.A5(weight=0.5)
 def test_flatness_is_consistent_with_the_angle_it_implies():
     """omega_d and tau_d are the first and second derivative of the flat theta(t)."""
     traj, g = RestToRest(2.0), 9.81
@@ -86,7 +86,7 @@ def test_flatness_is_consistent_with_the_angle_it_implies():
     np.testing.assert_allclose(_finite_difference(omega_of, t), tau_d, atol=1e-4)
 
 
-@pytest.mark.A5
+@pytest.mark.A5(weight=0.25)
 def test_flatness_feedforward_halves_the_rmse_of_the_two_second_run():
     """A-5: with noise on and a fixed seed, feed-forward cuts the RMSE at least two-fold."""
     flat = ex.execute(ex.q5_2d("poly", "flat", 2.0), seed=3)

@@ -46,7 +46,6 @@ def html():
         return vz.offline_html(vis)
 
 
-@pytest.mark.B2
 def test_html_is_offline_and_holds_the_animation(html):
     urls = set(re.findall(r"https?://[^\s\"'<>()]+", html))
     assert urls <= {XML_NAMESPACE}, urls - {XML_NAMESPACE}
@@ -68,7 +67,6 @@ def test_html_is_offline_and_holds_the_animation(html):
     assert sum(p.startswith(base + "/quad/arm") for p in drawn) == 4
 
 
-@pytest.mark.A2
 def test_poses_put_the_planar_vehicle_in_the_xz_plane():
     result = ex.execute(ex.q2_2d((1.0, 1.0), total_time=1.0), noise=False)
     T = vz.poses(result.log, planar=True)
@@ -82,7 +80,6 @@ def test_poses_put_the_planar_vehicle_in_the_xz_plane():
 
 @pytest.mark.skipif(vz.find_chromium() is None,
                     reason="Chromium is not installed (apt-get install -y chromium)")
-@pytest.mark.B2
 def test_three_snapshots_differ_and_show_the_vehicle(html, tmp_path):
     import matplotlib.image
     images, orange_counts = [], []
@@ -103,7 +100,6 @@ def test_three_snapshots_differ_and_show_the_vehicle(html, tmp_path):
     assert orange_counts[0] < orange_counts[2]
 
 
-@pytest.mark.B2
 def test_cli_with_visualisation_and_no_wait_leaves_no_server(run, tmp_path):
     before = set(meshcat_servers())
     out = tmp_path / "q.html"
@@ -116,7 +112,6 @@ def test_cli_with_visualisation_and_no_wait_leaves_no_server(run, tmp_path):
     assert set(meshcat_servers()) - before == set()
 
 
-@pytest.mark.A2
 def test_ctrl_c_while_waiting_stops_the_server(tmp_path):
     """On a terminal the script waits for Enter; Ctrl-C ends it and the server with it."""
     import pty
@@ -153,7 +148,6 @@ def test_ctrl_c_while_waiting_stops_the_server(tmp_path):
     assert b"Traceback" not in output
 
 
-@pytest.mark.A2
 def test_meshcat_failing_to_start_is_reported_once_and_the_run_completes(monkeypatch, capsys,
                                                                          tmp_path):
     import meshcat
@@ -172,7 +166,6 @@ def test_meshcat_failing_to_start_is_reported_once_and_the_run_completes(monkeyp
     assert "setpoint_1_1" in captured.out                    # the table was printed
 
 
-@pytest.mark.A2
 def test_snapshots_without_chromium_fail_in_one_line(monkeypatch, capsys, tmp_path):
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(vz, "find_chromium", lambda: None)

@@ -1,0 +1,82 @@
+"""Shared by the hidden tests: the instructor's reference implementation and mixed vehicles.
+
+The grader puts the instructor's solution next to the graded copy as the package
+``am_reference`` (a separate name: every ``aerial_mobility`` module still comes from the
+student). A test of one problem compares the student's functions of that problem with the
+reference and, where it needs another problem's function (a closed loop of A-2 needs the
+A-1 model), takes the reference's: a slip is charged to its own problem only.
+"""
+import numpy as np
+
+import aerial_mobility.quadrotor as student_3d
+import aerial_mobility.quadrotor_2d as student_2d
+import aerial_mobility.trajectories as student_traj
+import am_reference.quadrotor as ref_3d
+import am_reference.quadrotor_2d as ref_2d
+import am_reference.trajectories as ref_traj
+
+RTOL, ATOL = 1e-7, 1e-10              # one step: the same formulas up to round-off
+LOOP_RTOL, LOOP_ATOL = 1e-6, 1e-8     # a few hundred steps of a closed loop
+
+
+def student_with(cls, **reference_methods):
+    """A subclass of the student's ``cls`` whose named methods are the reference's."""
+    return type(cls.__name__, (cls,), reference_methods)
+
+
+def mismatches(label, got, want, rtol=RTOL, atol=ATOL):
+    """'' when ``got`` matches ``want``, else one line saying where and by how much."""
+    got, want = np.asarray(got, dtype=float), np.asarray(want, dtype=float)
+    if got.shape != want.shape:
+        return f"{label}: shape {got.shape}, expected {want.shape}"
+    bad = ~np.isclose(got, want, rtol=rtol, atol=atol)
+    bad |= np.isnan(got) != np.isnan(want)
+    if not bad.any():
+        return ""
+    err = np.nanmax(np.abs(got - want)) if np.isfinite(got).all() else float("nan")
+    return f"{label}: {int(bad.sum())} of {bad.size} values differ (max abs error {err:.3g})"
+
+
+def check(results):
+    """Fail with the first mismatching label (and a count of the others)."""
+    problems = [r for r in results if r]
+    assert not problems, problems[0] + (f" (and {len(problems) - 1} more mismatches)"
+                                        if len(problems) > 1 else "")
+
+
+def random_rotation(rng):
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    return q * np.sign(q[0]) if q[0] != 0 else q
+
+
+def quiet(robot):
+    robot.sigma_t = robot.sigma_r = 0.0
+    return robot
+
+
+def fly(robot, control, n, disturbance=None):
+    """``n`` steps of ``robot.dynamics(control(robot, k))``; the log of states and inputs."""
+    log = []
+    for k in range(n):
+        if disturbance is not None:
+            robot.d = disturbance(robot.t)
+        u = control(robot, k)
+        robot.dynamics(u)
+        state = [robot.p, robot.v, robot.omega, robot.u]
+        state.append([robot.theta] if hasattr(robot, "theta") else robot.R.ravel())
+        if hasattr(robot, "d_hat"):
+            state.append(robot.d_hat)
+        log.append(np.concatenate([np.ravel(np.asarray(s, dtype=float)) for s in state]))
+    return np.array(log)
+
+
+def compare_runs(label, got, want, rtol=LOOP_RTOL, atol=LOOP_ATOL):
+    """'' when two logs agree, else the first step where they part."""
+    if got.shape != want.shape:
+        return f"{label}: {got.shape[0]} steps logged, expected {want.shape[0]}"
+    bad = ~np.isclose(got, want, rtol=rtol, atol=atol) | (np.isnan(got) != np.isnan(want))
+    if not bad.any():
+        return ""
+    k = int(np.argmax(bad.any(axis=1)))
+    return f"{label}: the run departs from the reference at step {k + 1} of {len(got)}"

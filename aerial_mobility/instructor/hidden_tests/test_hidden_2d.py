@@ -1,0 +1,310 @@
+"""Hidden tests of Part A: reference values at random states, closed loops, properties.
+
+Each problem: its functions against the instructor's reference at many random states
+(edge cases included), a closed loop that uses the reference for the other problems'
+functions (with noise, seeded, and a reset in the middle), and a property.
+"""
+import math
+
+import numpy as np
+import pytest
+
+from hidden_support import (check, compare_runs, fly, mismatches, quiet, ref_2d, ref_traj,
+                            student_2d, student_traj, student_with)
+
+S, R = student_2d.Quadrotor_2D, ref_2d.Quadrotor_2D
+G = 9.81
+
+
+def set_state(robot, rng):
+    robot.p, robot.v = rng.uniform(-2, 2, 2), rng.uniform(-3, 3, 2)
+    robot.theta, robot.omega = rng.uniform(-1.2, 1.2), rng.uniform(-5, 5)
+
+
+def twins(seed, cls_a=S, cls_b=R):
+    a, b = cls_a(seed=seed), cls_b(seed=seed)
+    return a, b
+
+
+# ------------------------------------------------------------------ A-1
+@pytest.mark.A1(weight=3)
+def test_a1_dynamics_matches_the_reference_at_random_states():
+    rng = np.random.default_rng(101)
+    out = []
+    for i in range(60):
+        stu, ref = twins(i)
+        state = np.random.default_rng(1000 + i)
+        set_state(stu, state)
+        set_state(ref, np.random.default_rng(1000 + i))
+        u = rng.uniform(-0.1, 0.35, 2)               # in and out of [umin, umax]
+        stu.dynamics(u.copy() if i % 2 else list(u))
+        ref.dynamics(u.copy())
+        for name in ("p", "v", "theta", "omega", "u", "t"):
+            out.append(mismatches(f"Quadrotor_2D.dynamics: {name} (state {i})",
+                                  getattr(stu, name), getattr(ref, name)))
+        out.append("" if stu.step == ref.step else "Quadrotor_2D.dynamics: step not counted")
+    check(out)
+
+
+@pytest.mark.A1(weight=3)
+def test_a1_closed_loop_with_the_reference_controller():
+    def control(robot, k):
+        p_d = np.array([1.0, 1.0]) if k < 150 else np.array([-0.5, 0.3])
+        return R.cascaded_control(robot, p_d, np.zeros(2), np.zeros(2))
+
+    runs = []
+    for cls in (student_with(S, cascaded_control=R.cascaded_control), R):
+        robot = cls(seed=5)
+        first = fly(robot, control, 250)
+        robot.reset(seed=6)
+        runs.append(np.vstack([first, fly(robot, control, 150)]))
+    check([compare_runs("A-1 model under the reference cascaded control", *runs)])
+
+
+@pytest.mark.A1(weight=1)
+def test_a1_free_fall_and_spin_up_with_noise_off():
+    robot = quiet(S())
+    for _ in range(100):
+        robot.dynamics(np.zeros(2))                  # rotors off: free fall
+    check([mismatches("free fall v", robot.v, [0.0, -G], rtol=1e-9),
+           mismatches("free fall p", robot.p, [0.0, -G * 0.01 * 0.01 * 99 * 100 / 2],
+                      rtol=1e-9)])
+    robot = quiet(S())
+    u = np.array([0.0, robot.umax])                  # one rotor: pure torque + thrust
+    robot.dynamics(u)
+    tau = robot.arm * robot.umax
+    check([mismatches("omega after one step", robot.omega, robot.dt * tau / robot.J),
+           mismatches("theta after one step", robot.theta, 0.0)])
+
+
+# ------------------------------------------------------------------ A-2
+def random_demands(rng, i):
+    p_d, v_d, a_d = rng.uniform(-2, 2, 2), rng.uniform(-2, 2, 2), rng.uniform(-3, 3, 2)
+    if i % 3 == 0:
+        a_d[1] = rng.uniform(-40, -15)               # f_d,y < 0: atan2, not arctan
+    return p_d, v_d, a_d
+
+
+@pytest.mark.A2(weight=3)
+def test_a2_cascaded_control_matches_the_reference_at_random_states():
+    rng = np.random.default_rng(202)
+    out = []
+    for i in range(60):
+        stu, ref = S(), R()
+        gains = dict(K_P=rng.uniform(1, 10), K_D=rng.uniform(1, 10),
+                     K_Ptau=rng.uniform(10, 200), K_Dtau=rng.uniform(10, 200))
+        for robot in (stu, ref):
+            set_state(robot, np.random.default_rng(2000 + i))
+            for k, v in gains.items():
+                setattr(robot, k, v)
+        p_d, v_d, a_d = random_demands(rng, i)
+        out.append(mismatches(f"Quadrotor_2D.cascaded_control (state {i})",
+                              stu.cascaded_control(p_d.copy(), v_d.copy(), a_d.copy()),
+                              ref.cascaded_control(p_d, v_d, a_d)))
+    check(out)
+
+
+@pytest.mark.A2(weight=3)
+def test_a2_closed_loop_on_the_reference_model():
+    def control(robot, k):
+        if k < 200:
+            return robot.cascaded_control(np.array([1.0, 1.0]), np.zeros(2), np.zeros(2))
+        t = robot.t
+        return robot.cascaded_control(np.array([math.sin(t), 0.3]),
+                                      np.array([math.cos(t), 0.0]),
+                                      np.array([-math.sin(t), -14.0]))   # f_d,y < 0 for a moment
+
+    runs = []
+    for cls in (student_with(S, dynamics=R.dynamics), R):
+        robot = cls(seed=8)
+        first = fly(robot, control, 200)
+        robot.reset(seed=9)
+        runs.append(np.vstack([first, fly(robot, lambda r, k: control(r, 200 + k), 12)]))
+    check([compare_runs("A-2 cascaded control on the reference model", *runs)])
+
+
+@pytest.mark.A2(weight=1)
+def test_a2_setpoints_are_reached_from_random_starts():
+    rng = np.random.default_rng(7)
+    Mixed = student_with(S, dynamics=R.dynamics)
+    for i in range(4):
+        robot = quiet(Mixed())
+        set_state(robot, rng)
+        robot.theta, robot.omega = 0.3 * robot.theta, 0.3 * robot.omega
+        p_d = rng.uniform(-1, 1, 2)
+        for _ in range(700):
+            robot.dynamics(robot.cascaded_control(p_d, np.zeros(2), np.zeros(2)))
+        assert np.linalg.norm(robot.p - p_d) < 1e-3, f"setpoint {p_d} not reached: {robot.p}"
+
+
+# ------------------------------------------------------------------ A-3
+def random_weights(rng):
+    return (np.diag(rng.uniform(0.5, 20, 6)), np.diag(rng.uniform(0.01, 2, 2)))
+
+
+@pytest.mark.A3(weight=3)
+def test_a3_lqr_model_and_control_match_the_reference_at_random_states():
+    rng = np.random.default_rng(303)
+    out = []
+    for g in (9.81, 3.7, 24.8):
+        for name, got, want in zip("AB", student_2d.lqr_hover_model(g), ref_2d.lqr_hover_model(g)):
+            out.append(mismatches(f"lqr_hover_model({g}) {name}", got, want))
+    for i in range(12):
+        stu, ref = S(), R()
+        Q, W = random_weights(rng)
+        for robot in (stu, ref):
+            robot.Q_lqr, robot.R_lqr = Q, W
+        for j in range(5):
+            for robot in (stu, ref):
+                set_state(robot, np.random.default_rng(3000 + 10 * i + j))
+            p_d = rng.uniform(-2, 2, 2)
+            out.append(mismatches(f"Quadrotor_2D.linear_control (weights {i}, state {j})",
+                                  stu.linear_control(p_d.copy()), ref.linear_control(p_d),
+                                  rtol=1e-6, atol=1e-9))
+    check(out)
+
+
+@pytest.mark.A3(weight=3)
+def test_a3_closed_loop_on_the_reference_model():
+    def control(robot, k):
+        return robot.linear_control(np.array([1.0, 1.0]) if k < 200 else np.array([-1.0, 0.5]))
+
+    runs = []
+    for cls in (student_with(S, dynamics=R.dynamics), R):
+        robot = cls(seed=13)
+        robot.Q_lqr, robot.R_lqr = np.diag([5.0, 8, 1, 1, 2, 0.2]), np.diag([0.5, 0.01])
+        first = fly(robot, control, 200)
+        robot.reset(seed=14)
+        robot.theta = math.pi / 4                            # a large initial angle
+        runs.append(np.vstack([first, fly(robot, lambda r, k: control(r, 200 + k), 200)]))
+    check([compare_runs("A-3 LQR on the reference model", *runs, rtol=1e-5, atol=1e-7)])
+
+
+@pytest.mark.A3(weight=1)
+def test_a3_gain_is_optimal_for_the_students_own_model():
+    """K stabilises the student's model and no other gain does better (Riccati's P)."""
+    import scipy.linalg
+    robot = S()
+    robot.Q_lqr, robot.R_lqr = np.diag([2.0, 3, 1, 1, 1, 0.1]), np.diag([1.0, 0.01])
+    A, B = student_2d.lqr_hover_model(robot.g)
+    K = np.asarray(robot.K_lqr)
+    assert np.linalg.eigvals(A - B @ K).real.max() < 0, "A - B K is not stable"
+    P = scipy.linalg.solve_continuous_are(A, B, robot.Q_lqr, robot.R_lqr)
+    np.testing.assert_allclose(K, np.linalg.solve(robot.R_lqr, B.T @ P), rtol=1e-6, atol=1e-8)
+
+
+# ------------------------------------------------------------------ A-4
+def compare_references(label, got, want, fields):
+    return [mismatches(f"{label}: {f}", getattr(got, f), getattr(want, f)) for f in fields]
+
+
+@pytest.mark.A4(weight=3)
+def test_a4_figure8_matches_the_reference_at_random_times():
+    rng = np.random.default_rng(404)
+    t = rng.uniform(0, 4 * math.pi, 50)
+    out = compare_references("Figure8.update(t array)", student_traj.Figure8().update(t.copy()),
+                             ref_traj.Figure8().update(t), "pvajs")
+    out += compare_references("Figure8.update(scalar t)", student_traj.Figure8().update(float(t[3])),
+                              ref_traj.Figure8().update(float(t[3])), "pvajs")
+    check(out)
+
+
+@pytest.mark.A4(weight=3)
+def test_a4_closed_loop_with_the_reference_vehicle_and_feedforward():
+    """The figure-8 flown by the reference vehicle (jerk and snap drive the feed-forward)."""
+    runs = []
+    for traj_module in (student_traj, ref_traj):
+        traj = ref_traj.FlatFeedforward(traj_module.Figure8(), G)
+        robot = R(seed=21)
+        t = robot.dt * np.arange(320)
+        ref = traj.update(t)
+
+        def control(r, k, ref=ref):
+            return r.cascaded_control(ref.p[k % 320], ref.v[k % 320], ref.a[k % 320],
+                                      ref.omega_d[k % 320], ref.tau_d[k % 320])
+        runs.append(fly(robot, control, 320))
+    check([compare_runs("A-4 figure-8 on the reference vehicle", *runs)])
+
+
+@pytest.mark.A4(weight=1)
+def test_a4_figure8_is_periodic_and_starts_where_it_should():
+    traj = student_traj.Figure8()
+    a, b = traj.update(np.array([0.3, 1.1])), traj.update(np.array([0.3, 1.1]) + 2 * math.pi)
+    check(compare_references("Figure8 after one period", a, b, "pvajs"))
+    start = traj.update(0.0)
+    check([mismatches("Figure8 p(0)", start.p, [0.0, 0.0]),
+           mismatches("Figure8 v(0)", start.v, [1.0, -1.0])])
+
+
+# ------------------------------------------------------------------ A-5
+def feedforward_part(cls, robot, p_d, v_d, a_d, omega_d, tau_d):
+    """What omega_d and tau_d add to ``cls.cascaded_control`` (the feedback part cancels)."""
+    return (cls.cascaded_control(robot, p_d, v_d, a_d, omega_d, tau_d)
+            - cls.cascaded_control(robot, p_d, v_d, a_d, 0.0, 0.0))
+
+
+def random_flat_inputs(rng, n):
+    a = rng.uniform(-8, 8, (n, 2))
+    a[::4, 1] = rng.uniform(-30, -12, len(a[::4]))           # thrust pointing down
+    return a, rng.uniform(-20, 20, (n, 2)), rng.uniform(-60, 60, (n, 2))
+
+
+@pytest.mark.A5(weight=3)
+def test_a5_polynomial_flatness_and_feedforward_match_the_reference():
+    rng = np.random.default_rng(505)
+    out = [mismatches("rest_to_rest_coefficients", student_traj.rest_to_rest_coefficients(),
+                      ref_traj.rest_to_rest_coefficients(), atol=1e-9)]
+    a, j, s = random_flat_inputs(rng, 40)
+    got = student_traj.flatness_2d(a.copy(), j.copy(), s.copy(), G)
+    want = ref_traj.flatness_2d(a, j, s, G)
+    out += [mismatches(f"flatness_2d {name}", x, y) for name, x, y in
+            zip(("theta", "omega_d", "tau_d"), got, want)]
+    got = student_traj.flatness_2d(a[1], j[1], s[1], G)
+    out += [mismatches(f"flatness_2d (one sample) {name}", x, y) for name, x, y in
+            zip(("theta", "omega_d", "tau_d"), got, ref_traj.flatness_2d(a[1], j[1], s[1], G))]
+    for i in range(20):
+        robot = R()
+        set_state(robot, np.random.default_rng(5000 + i))
+        p_d, v_d, a_d = rng.uniform(-1, 1, 2), rng.uniform(-1, 1, 2), rng.uniform(-2, 2, 2)
+        omega_d, tau_d = rng.uniform(-3, 3), rng.uniform(-30, 30)
+        out.append(mismatches(f"feed-forward omega_d, tau_d in cascaded_control (state {i})",
+                              feedforward_part(S, robot, p_d, v_d, a_d, omega_d, tau_d),
+                              feedforward_part(R, robot, p_d, v_d, a_d, omega_d, tau_d)))
+    check(out)
+
+
+class _ReferenceFeedback(R):
+    """The reference feedback with the student's feed-forward terms."""
+
+    def cascaded_control(self, p_d, v_d, a_d, omega_d=0., tau_d=0.):
+        return (R.cascaded_control(self, p_d, v_d, a_d)
+                + feedforward_part(S, self, p_d, v_d, a_d, omega_d, tau_d))
+
+
+@pytest.mark.A5(weight=3)
+def test_a5_closed_loop_on_the_polynomial_with_flatness_feedforward():
+    runs = []
+    for traj_module, cls in ((student_traj, _ReferenceFeedback), (ref_traj, R)):
+        for T in (2.0, 2 * math.pi):
+            traj = traj_module.FlatFeedforward(traj_module.RestToRest(T), G)
+            robot = cls(seed=31)
+            n = int(T / robot.dt + 1)
+            ref = traj.update(robot.dt * np.arange(n))
+
+            def control(r, k, ref=ref):
+                return r.cascaded_control(ref.p[k], ref.v[k], ref.a[k], ref.omega_d[k],
+                                          ref.tau_d[k])
+            runs.append(fly(robot, control, min(n, 320)))
+    check([compare_runs("A-5 polynomial with feed-forward, T = 2", runs[0], runs[2]),
+           compare_runs("A-5 polynomial with feed-forward, T = 2 pi", runs[1], runs[3])])
+
+
+@pytest.mark.A5(weight=1)
+def test_a5_polynomial_is_smooth_rest_to_rest_at_any_duration():
+    c = student_traj.rest_to_rest_coefficients()
+    s = np.polynomial.Polynomial(c)
+    for k in range(4):
+        assert abs(s.deriv(k)(0.0) if k else s(0.0)) < 1e-9, f"s^({k})(0) != 0"
+    assert abs(s(1.0) - 1) < 1e-9 and all(abs(s.deriv(k)(1.0)) < 1e-8 for k in range(1, 5))
+    tau = np.linspace(0, 1, 201)
+    assert np.all(np.diff(s(tau)) >= -1e-12), "the profile goes back"

@@ -1,0 +1,235 @@
+"""Hidden tests of Part B: reference values at random states, closed loops, properties."""
+import math
+
+import numpy as np
+import pytest
+
+from hidden_support import (check, compare_runs, fly, mismatches, quiet, random_rotation,
+                            ref_3d, ref_traj, student_3d, student_traj, student_with)
+from am_reference.math_utils import quat_to_R
+
+S, R = student_3d.Quadrotor, ref_3d.Quadrotor
+ZERO = np.zeros(3)
+
+
+def set_state(robot, rng, spin=4.0):
+    robot.p, robot.v = rng.uniform(-2, 2, 3), rng.uniform(-3, 3, 3)
+    robot.q = random_rotation(rng)
+    robot.R = quat_to_R(robot.q)
+    robot.omega = rng.uniform(-spin, spin, 3)
+
+
+def upright(robot, rng):
+    """A random attitude within 60 degrees of level (the desired thrust axis points up)."""
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    angle = rng.uniform(0, math.pi / 3)
+    yaw = rng.uniform(-math.pi, math.pi)
+    q_tilt = np.r_[math.cos(angle / 2), math.sin(angle / 2) * axis]
+    q_yaw = np.array([math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)])
+    from am_reference.math_utils import quat_multiply
+    robot.q = quat_multiply(q_yaw, q_tilt)
+    robot.R = quat_to_R(robot.q)
+
+
+def same_attitude(label, a, b):
+    sign = 1.0 if np.dot(a.q, b.q) >= 0 else -1.0           # q and -q are one attitude
+    return [mismatches(label + ": q", sign * np.asarray(a.q), b.q),
+            mismatches(label + ": R", a.R, b.R)]
+
+
+# ------------------------------------------------------------------ B-1
+@pytest.mark.B1(weight=4.5)
+def test_b1_dynamics_matches_the_reference_at_random_states():
+    rng = np.random.default_rng(111)
+    out = []
+    for i in range(50):
+        stu, ref = S(seed=i), R(seed=i)
+        d = rng.uniform(-1, 1, 3) if i % 2 else np.zeros(3)
+        for robot in (stu, ref):
+            set_state(robot, np.random.default_rng(1100 + i))
+            robot.d = d.copy()
+        u = rng.uniform(-0.05, 0.17, 4)                      # in and out of [umin, umax]
+        stu.dynamics(u.copy() if i % 2 else list(u))
+        ref.dynamics(u.copy())
+        for name in ("p", "v", "omega", "u", "t"):
+            out.append(mismatches(f"Quadrotor.dynamics: {name} (state {i})",
+                                  getattr(stu, name), getattr(ref, name)))
+        out += same_attitude(f"Quadrotor.dynamics (state {i})", stu, ref)
+    check(out)
+
+
+@pytest.mark.B1(weight=4.5)
+def test_b1_closed_loop_with_the_reference_controller():
+    spiral = ref_traj.Spiral(ref_traj.YawRamp(math.pi / 3, 3.0))
+    ref = spiral.update(0.01 * np.arange(300))
+
+    def control(robot, k):
+        return R.cascaded_control(robot, ref.p[k], ref.v[k], ref.a[k], ref.yaw[k])
+
+    runs = []
+    for cls in (student_with(S, cascaded_control=R.cascaded_control), R):
+        robot = cls(seed=41)
+        first = fly(robot, control, 300, lambda t: np.array([0.5, math.sin(t), 1.0]))
+        robot.reset(seed=42)
+        runs.append(np.vstack([first, fly(robot, control, 150)]))
+    check([compare_runs("B-1 model under the reference cascaded control", *runs)])
+
+
+@pytest.mark.B1(weight=1.5)
+def test_b1_thrust_along_body_z_and_gyroscopic_coupling():
+    rng = np.random.default_rng(12)
+    robot = quiet(S())
+    upright(robot, rng)
+    R0 = robot.R.copy()
+    u = np.full(4, 0.1)
+    robot.dynamics(u)
+    expected_v = robot.dt * (np.array([0, 0, -robot.g]) + 0.4 / robot.m * R0[:, 2])
+    check([mismatches("v after one step (thrust along R e3)", robot.v, expected_v)])
+    robot = quiet(S())
+    robot.omega = np.array([3.0, 2.0, 1.0])
+    robot.dynamics(robot.u)                                 # hover input: no torque
+    J, w = robot.J, np.array([3.0, 2.0, 1.0])
+    expected = w + robot.dt * np.linalg.solve(J, -np.cross(w, J @ w))
+    check([mismatches("omega after one torque-free step (Euler's equation)", robot.omega,
+                      expected)])
+
+
+# ------------------------------------------------------------------ B-2
+@pytest.mark.B2(weight=6)
+def test_b2_cascaded_control_and_spiral_match_the_reference():
+    rng = np.random.default_rng(222)
+    out = []
+    for i in range(60):
+        stu, ref = S(), R()
+        gains = dict(K_P=rng.uniform(1, 10), K_D=rng.uniform(1, 10),
+                     K_Ptau=rng.uniform(10, 200), K_Dtau=rng.uniform(10, 200))
+        for robot in (stu, ref):
+            state = np.random.default_rng(2200 + i)
+            set_state(robot, state)
+            upright(robot, state)
+            for k, v in gains.items():
+                setattr(robot, k, v)
+        p_d = rng.uniform(-0.8, 0.8, 3)
+        v_d, a_d = rng.uniform(-1, 1, 3), rng.uniform(-3, 3, 3)
+        if i % 5 == 0:                                      # f_d straight up: no tilt
+            p_d[:2], v_d[:2], a_d[:2] = stu.p[:2], stu.v[:2], 0.0
+        yaw_d = rng.uniform(-math.pi, math.pi)
+        out.append(mismatches(f"Quadrotor.cascaded_control (state {i})",
+                              stu.cascaded_control(p_d.copy(), v_d.copy(), a_d.copy(), yaw_d),
+                              ref.cascaded_control(p_d, v_d, a_d, yaw_d)))
+    t = rng.uniform(0, 10, 40)
+    for name in "pva":
+        out.append(mismatches(f"Spiral.update: {name}", getattr(student_traj.Spiral().update(t), name),
+                              getattr(ref_traj.Spiral().update(t), name)))
+        out.append(mismatches(f"Spiral.update (scalar t): {name}",
+                              getattr(student_traj.Spiral().update(1.3), name),
+                              getattr(ref_traj.Spiral().update(1.3), name)))
+    check(out)
+
+
+@pytest.mark.B2(weight=6)
+def test_b2_closed_loop_on_the_reference_model():
+    runs = []
+    for traj_module, cls in ((student_traj, student_with(S, dynamics=R.dynamics)),
+                             (ref_traj, R)):
+        spiral = traj_module.Spiral(ref_traj.YawRamp(math.pi / 3, 3.0))
+        ref = spiral.update(0.01 * np.arange(300))
+
+        def control(robot, k, ref=ref):
+            return robot.cascaded_control(ref.p[k], ref.v[k], ref.a[k], ref.yaw[k])
+
+        robot = cls(seed=51)
+        first = fly(robot, control, 300)
+        robot.reset(seed=52)
+        second = fly(robot, lambda r, k: r.cascaded_control(np.ones(3), ZERO, ZERO, 0.8), 200)
+        runs.append(np.vstack([first, second]))
+    check([compare_runs("B-2 spiral with yaw ramp, then a yawed setpoint", *runs)])
+
+
+@pytest.mark.B2(weight=2)
+def test_b2_yawed_setpoints_are_reached_on_the_reference_model():
+    rng = np.random.default_rng(9)
+    Mixed = student_with(S, dynamics=R.dynamics)
+    for _ in range(3):
+        robot = quiet(Mixed())
+        p_d, yaw_d = rng.uniform(-1, 1, 3), rng.uniform(-1.0, 1.0)
+        for _ in range(1200):
+            robot.dynamics(robot.cascaded_control(p_d, ZERO, ZERO, yaw_d))
+        assert np.linalg.norm(robot.p - p_d) < 2e-3, f"setpoint {p_d} not reached: {robot.p}"
+        yaw = math.atan2(robot.R[1, 0], robot.R[0, 0])
+        assert abs(math.remainder(yaw - yaw_d, 2 * math.pi)) < 1e-3, f"yaw {yaw} != {yaw_d}"
+
+
+# ------------------------------------------------------------------ B-3
+def estimator_run(cls, method, seed, steps, rng_inputs):
+    """The estimator methods alone, called as adaptive_control calls them, with a reset."""
+    robot = cls(seed=seed)
+    robot.adaptive = method
+    robot.K_I, robot.A_s, robot.lpf_alpha = 2.5, -1.5, 0.4
+    rng = np.random.default_rng(rng_inputs)
+    out = []
+    for k in range(steps):
+        if k == steps // 2:
+            robot.reset()
+        robot.p, robot.v = rng.uniform(-1, 1, 3), rng.uniform(-2, 2, 3)
+        upright(robot, rng)
+        p_d = rng.uniform(-1, 1, 3)
+        u = rng.uniform(-0.05, 0.2, 4)                      # saturating commands included
+        if method == "integral":
+            cls._integral_update(robot, p_d)
+        else:
+            cls._l1_update(robot)
+            cls._l1_predict(robot, u)
+        out.append(np.array(robot.d_hat, dtype=float).copy())
+    return np.array(out)
+
+
+@pytest.mark.B3(weight=4.5)
+def test_b3_estimators_match_the_reference_at_random_states():
+    out = []
+    for method in ("integral", "l1"):
+        got, want = (estimator_run(cls, method, 3, 40, 333) for cls in (S, R))
+        name = "_integral_update" if method == "integral" else "_l1_update/_l1_predict"
+        out.append(compare_runs(f"Quadrotor.{name}: d_hat", got, want, rtol=1e-7, atol=1e-10))
+    check(out)
+
+
+@pytest.mark.B3(weight=4.5)
+def test_b3_closed_loops_on_the_reference_model_and_controller():
+    spiral = ref_traj.Spiral().update(0.01 * np.arange(400))
+
+    def control(robot, k):
+        if k < 250:
+            return robot.adaptive_control(np.array([2.0, 2.0, 3.0]), ZERO, ZERO, 0.0)
+        return robot.adaptive_control(spiral.p[k], spiral.v[k], spiral.a[k], 0.0)
+
+    def disturbance(t):
+        return np.array([0.5, math.sin(t), math.cos(math.sqrt(2) * t)])
+
+    out = []
+    for method in ("integral", "l1"):
+        runs = []
+        for cls in (student_with(S, dynamics=R.dynamics, cascaded_control=R.cascaded_control), R):
+            robot = cls(seed=61)
+            robot.adaptive = method
+            first = fly(robot, control, 400, disturbance)
+            robot.reset(seed=62)
+            runs.append(np.vstack([first, fly(robot, control, 150, disturbance)]))
+        out.append(compare_runs(f"B-3 {method} on a saturating setpoint and the spiral, "
+                                "with a reset", *runs))
+    check(out)
+
+
+@pytest.mark.B3(weight=1.5)
+def test_b3_estimates_converge_to_a_constant_disturbance():
+    Mixed = student_with(S, dynamics=R.dynamics, cascaded_control=R.cascaded_control)
+    d = np.array([0.5, -0.4, 1.0])
+    for method, steps in (("integral", 1200), ("l1", 600)):
+        robot = quiet(Mixed())
+        robot.adaptive = method
+        for _ in range(steps):
+            robot.d = d
+            robot.dynamics(robot.adaptive_control(np.ones(3), ZERO, ZERO, 0.0))
+        assert np.linalg.norm(robot.d_hat - d) < 0.05, f"{method}: d_hat = {robot.d_hat}"
+        assert np.linalg.norm(robot.p - np.ones(3)) < 0.02, f"{method}: p = {robot.p}"
