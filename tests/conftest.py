@@ -67,6 +67,8 @@ DEFAULT_TIMEOUT = 60.0            # seconds per graded test (an endless loop los
 STUB = re.compile(r"Problem ([AB]-\d)(?: \(([^)]+)\))?: complete ([\w.]+)(?: \(([^)]+)\))?")
 #: Set by the grader: the file descriptor of its results pipe.
 CHANNEL_ENV = "AM_GRADE_FD"
+#: Set by the grader (--test-time-limit): at most this many seconds per graded test.
+LIMIT_ENV = "AM_GRADE_TEST_LIMIT"
 
 
 class TestTimeLimit(BaseException):
@@ -87,10 +89,14 @@ def problem_of(item):
     if not isinstance(weight, (int, float)) or weight <= 0:
         raise pytest.UsageError(f"{item.nodeid}: @pytest.mark.{mark.name} needs a positive "
                                 "weight, e.g. @pytest.mark.A2(weight=1.5)")
-    return mark.name, float(weight), float(mark.kwargs.get("timeout", DEFAULT_TIMEOUT))
+    limit = float(mark.kwargs.get("timeout", DEFAULT_TIMEOUT))
+    cap = os.environ.get(LIMIT_ENV)              # the grader may shorten every limit
+    return mark.name, float(weight), min(limit, float(cap)) if cap else limit
 
 
 def pytest_configure(config):
+    config.addinivalue_line("markers", "uses(*problems): an ungraded test that needs these "
+                                       "problems' functions (skipped while they are stubs)")
     for name in PROBLEM_MARKERS:
         config.addinivalue_line(
             "markers", f"{name}(weight, timeout=None): a test of Problem {name[0]}-{name[1]} "
@@ -111,9 +117,27 @@ def _send(config, **record):
         channel.write(json.dumps(record) + "\n")
 
 
+def _unfinished_problems():
+    """Problems whose stubs are still in the package ('A-2', ...), read from the sources."""
+    found = set()
+    for path in (ROOT / "aerial_mobility").glob("*.py"):
+        for match in re.finditer(r'raise NotImplementedError\([\'"]Problem ([AB]-\d)',
+                                 path.read_text(encoding="utf-8")):
+            found.add(match.group(1))
+    return found
+
+
 def pytest_collection_modifyitems(config, items):
+    unfinished = None
     for item in items:
         problem_of(item)                           # a graded test without weight: usage error
+        uses = item.get_closest_marker("uses")     # an ungraded test that needs these problems
+        if uses is not None:
+            unfinished = _unfinished_problems() if unfinished is None else unfinished
+            missing = [p for p in uses.args if f"{p[0]}-{p[1]}" in unfinished]
+            if missing:
+                item.add_marker(pytest.mark.skip(
+                    reason=f"needs Problem {missing[0][0]}-{missing[0][1]} (not implemented yet)"))
 
 
 def pytest_collection_finish(session):

@@ -185,6 +185,7 @@ def test_planar_dynamics_stores_the_clipped_u(u):
     np.testing.assert_array_equal(robot.u, np.clip(u, robot.umin, robot.umax))
 
 
+@pytest.mark.uses("B1", "B2")
 def test_ctrl_c_during_a_run_ends_with_one_line(tmp_path):
     import os
     import signal

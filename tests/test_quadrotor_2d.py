@@ -105,7 +105,7 @@ def test_lqr_gain_equals_an_independent_riccati_solution():
 
 @pytest.mark.A3(weight=0.5)
 def test_lqr_gain_is_computed_once_per_weights(monkeypatch):
-    """At most one Riccati solve per (Q, R): control.lqr or scipy's solver directly."""
+    """No Riccati solve per step (control.lqr or scipy's solver): only when Q, R change."""
     import control
     calls, depth = [], [0]
 
@@ -123,14 +123,18 @@ def test_lqr_gain_is_computed_once_per_weights(monkeypatch):
     monkeypatch.setattr(scipy.linalg, "solve_continuous_are",
                         counted(scipy.linalg.solve_continuous_are))
     r = quiet(Quadrotor_2D())
+    r.linear_control(np.ones(2))                    # the first call may solve
+    solves = len(calls)
     for k in range(100):                            # the state moves, the weights do not
         r.p, r.theta = np.array([0.01 * k, 0.0]), 0.001 * k
         r.linear_control(np.ones(2))
-    assert len(calls) <= 1
+    assert len(calls) == solves
     r.R_lqr = [2.0, 0.01]
     r.linear_control(np.ones(2))
+    solves = len(calls)
     r.linear_control(np.ones(2))
-    assert len(calls) <= 2
+    r.linear_control(np.ones(2))
+    assert len(calls) == solves
 
 
 @pytest.mark.parametrize("name, value, reason", [

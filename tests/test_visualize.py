@@ -148,6 +148,7 @@ def test_ctrl_c_while_waiting_stops_the_server(tmp_path):
     assert b"Traceback" not in output
 
 
+@pytest.mark.uses("A1", "A2")
 def test_meshcat_failing_to_start_is_reported_once_and_the_run_completes(monkeypatch, capsys,
                                                                          tmp_path):
     import meshcat

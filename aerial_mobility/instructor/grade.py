@@ -143,6 +143,15 @@ def resolve_user(user, as_root):
     return entry.pw_uid, entry.pw_gid, name
 
 
+def _reachable_tmp():
+    """A temporary directory whose ancestors everyone may traverse (for the switched user)."""
+    for candidate in (tempfile.gettempdir(), "/tmp", "/var/tmp"):
+        path = Path(candidate).resolve()
+        if path.is_dir() and all(p.stat().st_mode & 0o001 for p in [path, *path.parents]):
+            return str(path)
+    raise GradeError("no temporary directory the unprivileged user can reach")
+
+
 def drop_privileges(ids):
     """A ``preexec_fn``: become the unprivileged user (after the new session is made)."""
     def switch():
@@ -166,15 +175,30 @@ def hand_over(top, project, ids):
 
 def check_interpreter(ids, env):
     """The unprivileged user must be able to run this Python with its packages."""
-    proc = subprocess.run([sys.executable, "-c", "import numpy, scipy, control, pytest"],
-                          env=env, preexec_fn=drop_privileges(ids), capture_output=True,
-                          text=True, stdin=subprocess.DEVNULL, timeout=120, cwd="/")
-    if proc.returncode != 0:
+    try:
+        proc = subprocess.run([sys.executable, "-c", "import numpy, scipy, control, pytest"],
+                              env=env, preexec_fn=drop_privileges(ids), capture_output=True,
+                              text=True, stdin=subprocess.DEVNULL, timeout=120, cwd="/")
+        failed = proc.returncode != 0
         last = (proc.stderr.strip().splitlines() or ["exit status %d" % proc.returncode])[-1]
+    except OSError as exc:
+        failed, last = True, exc.strerror
+    if failed:
         raise GradeError(f"the graded tests run as user {ids[2]!r}, who cannot run "
                          f"{sys.executable} with its packages ({last}); install Python where "
                          "that user can read it, pick another with --user, or grade with "
                          "--as-root (graded code can then write wherever root can)")
+
+
+def unprivileged_python_works(user=UNPRIVILEGED_USER):
+    """Can ``user`` run this Python and its packages? (False when not root.)"""
+    if os.geteuid() != 0:
+        return False
+    try:
+        check_interpreter(resolve_user(user, False), {"PATH": os.environ.get("PATH", "")})
+    except GradeError:
+        return False
+    return True
 
 
 # ---------------------------------------------------------------- running
@@ -240,7 +264,7 @@ def _read_channel(fd, proc, deadline):
     return data.decode("utf-8", "replace").splitlines(), timed_out
 
 
-def run_graded(project, top, hidden, ids, time_limit):
+def run_graded(project, top, hidden, ids, time_limit, test_time_limit=None):
     """Run the graded pytest; returns (records, log tail, timed out)."""
     selection = " or ".join(marker(p) for p in POINTS)
     paths = ["tests"] + (["tests/hidden"] if hidden else [])
@@ -250,6 +274,8 @@ def run_graded(project, top, hidden, ids, time_limit):
            "TMPDIR": str(top / "tmp"), "PYTHONPATH": os.pathsep.join(pythonpath),
            "MPLBACKEND": "Agg", "PYTHONDONTWRITEBYTECODE": "1", "PYTHONHASHSEED": "0",
            "LC_ALL": "C.UTF-8", "AM_GRADE_FD": str(write_fd)}
+    if test_time_limit is not None:
+        env["AM_GRADE_TEST_LIMIT"] = str(test_time_limit)
     if ids is not None:
         check_interpreter(ids, {k: v for k, v in env.items() if k != "AM_GRADE_FD"})
     log_path = top / "pytest.log"
@@ -357,7 +383,8 @@ def score(tests, hidden):
     return rows
 
 
-def grade(submission, hidden=None, user=None, as_root=False, time_limit=DEFAULT_TIME_LIMIT):
+def grade(submission, hidden=None, user=None, as_root=False, time_limit=DEFAULT_TIME_LIMIT,
+          test_time_limit=None):
     """Grade ``submission``; ``hidden`` is the hidden tests' folder (or None). Returns a Grade."""
     submission = Path(submission)
     if not submission.is_dir():
@@ -368,12 +395,13 @@ def grade(submission, hidden=None, user=None, as_root=False, time_limit=DEFAULT_
         if not hidden.is_dir() or not any(hidden.glob("test_*.py")):
             raise GradeError(f"{hidden} holds no hidden tests (test_*.py)")
     ids = resolve_user(user, as_root)
-    top = Path(tempfile.mkdtemp(prefix="am_grade_"))
+    top = Path(tempfile.mkdtemp(prefix="am_grade_", dir=_reachable_tmp() if ids else None))
     try:
         project, notes = build_copy(top, submission, hidden)
         if ids is not None:
             hand_over(top, project, ids)
-        records, tail, timed_out = run_graded(project, top, hidden is not None, ids, time_limit)
+        records, tail, timed_out = run_graded(project, top, hidden is not None, ids, time_limit,
+                                              test_time_limit)
         tests, finished = collect_results(records, project, hidden is not None, tail, timed_out)
         if not finished and not timed_out:
             notes.append("the test process ended before its end (a crash?): tests without "
@@ -458,22 +486,27 @@ def main(argv=None):
                         help="as root, do not switch user (graded code can write anywhere)")
     parser.add_argument("--time-limit", type=float, default=DEFAULT_TIME_LIMIT,
                         help="seconds for the whole grade (default %(default)g)")
+    parser.add_argument("--test-time-limit", type=float, metavar="S",
+                        help="at most S seconds per graded test (default: each test's own, "
+                             "60 s unless it says otherwise)")
     args = parser.parse_args(argv)
     try:
         outputs = [(check_output_path(f"--{name}", value), render)
                    for name, value, render in (("json", args.json, as_json),
                                                ("gradescope", args.gradescope, as_gradescope))
                    if value is not None]
-        if not args.time_limit > 0:
-            raise GradeError("--time-limit must be positive")
-        result = grade(args.submission, args.hidden, args.user, args.as_root, args.time_limit)
+        if not args.time_limit > 0 or not (args.test_time_limit is None
+                                            or args.test_time_limit > 0):
+            raise GradeError("--time-limit and --test-time-limit must be positive")
+        result = grade(args.submission, args.hidden, args.user, args.as_root, args.time_limit,
+                       args.test_time_limit)
     except GradeError as exc:
         print(f"grade: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as exc:
-        print(f"grade: interrupted ({exc or 'SIGINT'}): the graded tests were stopped",
-              file=sys.stderr)
-        return 130
+        name = str(exc) if str(exc) in ("SIGTERM", "SIGINT", "SIGHUP") else "SIGINT"
+        print(f"grade: interrupted ({name}): the graded tests were stopped", file=sys.stderr)
+        return 128 + signal.Signals[name].value
     print(format_grade(result))
     from ..course.files import atomic_write
     for path, render in outputs:

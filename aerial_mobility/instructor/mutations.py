@@ -5,7 +5,8 @@
 Each entry of :data:`CATALOGUE` patches the instructor's solution (exact text, which must
 occur once) and is graded with the hidden tests. A *mistake* must lose at least half of its
 problem's points; a *rewrite* (a correct solution written differently) must keep them all,
-and neither may cost points in another problem. The script prints the table (mistake ->
+and no hidden test of another problem may fail (public tests of later problems fly the
+student's own earlier functions: what they cost is listed as the cascade). The script prints the table (mistake ->
 points of its problem before / after) and exits 1 if an entry breaks that rule. It grades
 every entry (about 10-20 s each); the test suite checks only a few.
 """
@@ -263,17 +264,31 @@ def grade_mutation(mutation, **options):
         return grade.grade(apply(mutation, Path(tmp)), grade.HIDDEN_TESTS, **options)
 
 
-def verdict(mutation, points, baseline):
-    """'' if the entry behaves as it must, else why not."""
+def verdict(mutation, result, baseline):
+    """'' if the entry behaves as it must, else why not.
+
+    A hidden test of another problem must not fail (they use the reference for the other
+    problems' functions); public tests of later problems may (they fly the student's own
+    earlier functions): those points are reported, not held against the entry.
+    """
+    points = {r["problem"]: r["points"] for r in result.rows}
     own, full = points[mutation.problem], grade.POINTS[mutation.problem]
-    others = [p for p in grade.POINTS if p != mutation.problem and points[p] < baseline[p]]
-    if others:
-        return f"costs points in {', '.join(others)} too"
+    charged = sorted({t.problem for t in result.tests if t.hidden and t.outcome != "passed"
+                      and t.problem != mutation.problem})
+    if charged:
+        return f"hidden tests of {', '.join(charged)} fail too"
     if mutation.kind == "mistake" and own > full / 2:
         return f"keeps {own:g} of {full} points"
     if mutation.kind == "rewrite" and own < full:
         return f"loses {full - own:g} points"
     return ""
+
+
+def cascade(mutation, result, baseline):
+    """Points lost in other problems (public tests flying the student's own functions)."""
+    lost = {r["problem"]: baseline[r["problem"]] - r["points"] for r in result.rows
+            if r["problem"] != mutation.problem and r["points"] < baseline[r["problem"]]}
+    return ", ".join(f"{p} -{v:g}" for p, v in lost.items()) or "-"
 
 
 def main(argv=None):
@@ -298,18 +313,18 @@ def main(argv=None):
         print(f"mutations: error: {exc}", file=sys.stderr)
         return 2
     baseline = {r["problem"]: r["points"] for r in base.rows}
-    rows = ["| entry | kind | problem | what | points before | after | total | verdict |",
-            "|---|---|---|---|---|---|---|---|"]
+    rows = ["| entry | kind | problem | what | points before | after | other problems "
+            "(public cascade) | total | verdict |", "|---|---|---|---|---|---|---|---|---|"]
     print(f"solution: {base.total:g} / 100")
     bad = 0
     for m in entries:
         result = grade_mutation(m, **options)
         points = {r["problem"]: r["points"] for r in result.rows}
-        why = verdict(m, points, baseline)
+        why = verdict(m, result, baseline)
         bad += bool(why)
         line = (f"| {m.name} | {m.kind} | {m.problem} | {m.what} | {baseline[m.problem]:g} / "
-                f"{grade.POINTS[m.problem]} | {points[m.problem]:g} | {result.total:g} | "
-                f"{why or 'ok'} |")
+                f"{grade.POINTS[m.problem]} | {points[m.problem]:g} | {cascade(m, result, baseline)}"
+                f" | {result.total:g} | {why or 'ok'} |")
         rows.append(line)
         print(line, flush=True)
     if args.markdown:

@@ -240,6 +240,8 @@ def main(argv=None):
                                      description=__doc__.strip().splitlines()[0])
     parser.add_argument("outdir", help="directory to write the student project to")
     parser.add_argument("--force", action="store_true", help="overwrite a non-empty OUTDIR")
+    parser.add_argument("--gradescope-bundle", metavar="ZIP",
+                        help="also write the Gradescope autograder bundle (see gradescope.py)")
     args = parser.parse_args(argv)
     try:
         blocks = write_release(args.outdir, args.force)
@@ -249,6 +251,9 @@ def main(argv=None):
     problems = sorted({b.problem.split(" ")[0] for b in blocks})
     print(f"student release written to {args.outdir}: {len(blocks)} solution blocks replaced "
           f"({', '.join(problems)})")
+    if args.gradescope_bundle:
+        from . import gradescope
+        return gradescope.main([args.gradescope_bundle])
     return 0
 
 

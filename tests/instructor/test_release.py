@@ -1,6 +1,7 @@
 """The student release and the grader (instructor tree only; left out of the release)."""
 import json
 import os
+import xml.etree.ElementTree as ET
 import shutil
 import subprocess
 import sys
@@ -21,18 +22,26 @@ def student(tmp_path_factory):
     return out, blocks
 
 
-def run_pytest(project, *args):
-    """All tests of ``project`` with its package; returns {nodeid: {markers, outcome}}."""
-    results = project / "results.json"
-    env = dict(os.environ, PYTHONPATH=str(project), AM_GRADE_RESULTS=str(results),
-               MPLBACKEND="Agg")
+def run_pytest(project):
+    """All tests of ``project`` with its package: {nodeid: outcome}, and the graded nodeids."""
+    env = dict(os.environ, PYTHONPATH=str(project), MPLBACKEND="Agg")
     env.pop("DISPLAY", None)
+    report = project / "junit.xml"
     subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests",
-                    *args], cwd=project, env=env, capture_output=True, text=True, timeout=900)
-    data = json.loads(results.read_text())
-    results.unlink()
-    assert data["package"] == str(project / "aerial_mobility")
-    return data["results"]
+                    "--junitxml", str(report)], cwd=project, env=env, capture_output=True,
+                   text=True, timeout=900, stdin=subprocess.DEVNULL)
+    outcomes = {}
+    for case in ET.parse(report).getroot().iter("testcase"):
+        nodeid = case.get("classname").replace(".", "/") + ".py::" + case.get("name")
+        kinds = {child.tag for child in case}
+        outcomes[nodeid] = ("failed" if kinds & {"failure", "error"} else
+                            "skipped" if "skipped" in kinds else "passed")
+    report.unlink()
+    collect = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                              "--collect-only", "-m", ALL_PROBLEMS, "tests"], cwd=project,
+                             env=env, capture_output=True, text=True, timeout=300)
+    graded = {line.strip() for line in collect.stdout.splitlines() if "::" in line}
+    return outcomes, graded
 
 
 def test_every_problem_has_a_marked_block_and_a_docstring():
@@ -83,13 +92,16 @@ def test_a_missing_stub_is_one_line_with_problem_function_and_place(student):
 
 
 def test_in_the_release_infrastructure_passes_and_exactly_the_problem_tests_fail(student):
+    """Graded tests fail (stubs); the others pass, or are skipped when they need a problem
+    not implemented yet (or Chromium): never a failure, with or without Chromium."""
     out, _ = student
-    results = run_pytest(out)
-    problem = {k: r for k, r in results.items() if r["markers"]}
-    infra = {k: r for k, r in results.items() if not r["markers"]}
-    assert len(problem) > 40 and len(infra) > 60
-    assert [k for k, r in infra.items() if r["outcome"] != "passed"] == []
-    assert [k for k, r in problem.items() if r["outcome"] != "failed"] == []
+    outcomes, graded = run_pytest(out)
+    problem = {k: o for k, o in outcomes.items() if k in graded}
+    infra = {k: o for k, o in outcomes.items() if k not in graded}
+    assert len(problem) > 40 and len(infra) > 60 and len(graded) == len(problem)
+    assert [k for k, o in infra.items() if o == "failed"] == []
+    assert sum(o == "passed" for o in infra.values()) > 60
+    assert [k for k, o in problem.items() if o != "failed"] == []
 
 
 def test_failing_stub_tests_say_which_problem(student):
@@ -101,33 +113,29 @@ def test_failing_stub_tests_say_which_problem(student):
     assert "Problem A-2 not implemented yet (complete Quadrotor_2D.cascaded_control" in proc.stdout
 
 
-def test_grades_zero_on_the_release_full_on_the_solution_and_after_the_round_trip(student,
-                                                                                   tmp_path):
-    out, _ = student
-    zero = grade.score(grade.run_tests(out))
-    assert all(r["points"] == 0 and r["total"] > 0 for r in zero)
-    full = grade.score(grade.run_tests(ROOT))
-    assert [r["points"] for r in full] == list(grade.POINTS.values())
-    trip = tmp_path / "trip"
-    shutil.copytree(out, trip)
-    assert release.fill_in(trip) == len(release.all_blocks())
-    for rel in ("aerial_mobility/quadrotor_2d.py", "aerial_mobility/quadrotor.py",
-                "aerial_mobility/trajectories.py"):
-        assert (trip / rel).read_text() == (ROOT / rel).read_text()
-    restored = grade.score(grade.run_tests(trip))
-    assert [r["points"] for r in restored] == list(grade.POINTS.values())
+def grade_options():
+    """As root here, the unprivileged user may not reach this Python: then grade as root."""
+    return [] if os.geteuid() != 0 or grade.unprivileged_python_works() else ["--as-root"]
 
 
-def test_grade_command_prints_the_table_and_json(student, tmp_path):
+def test_grade_command_on_the_release_prints_the_table_reasons_and_json(student, tmp_path):
     out, _ = student
     report = tmp_path / "grade.json"
-    proc = subprocess.run([sys.executable, "-m", "aerial_mobility.instructor.grade", str(out), "--json",
-                           str(report)], capture_output=True, text=True, cwd=ROOT)
+    proc = subprocess.run([sys.executable, "-m", "aerial_mobility.instructor.grade", str(out),
+                           "--json", str(report), *grade_options()],
+                          capture_output=True, text=True, cwd=ROOT, timeout=900)
     assert proc.returncode == 0, proc.stderr
-    assert "B-2" in proc.stdout and "0.0 / 100" in proc.stdout
+    assert "0.0 / 100" in proc.stdout and "public tests only" in proc.stdout
+    assert "A-2: 2 not passed" in proc.stdout
+    assert "Problem A-2 not implemented yet (complete Quadrotor_2D.cascaded_control" in proc.stdout
     data = json.loads(report.read_text())
-    assert data["total"] == 0 and data["max_total"] == 100
+    assert data["total"] == 0 and data["max_total"] == 100 and data["hidden"] is False
     assert [p["problem"] for p in data["problems"]] == list(grade.POINTS)
+    assert all(p["points"] == 0 and p["failed"] == p["total"] > 0 for p in data["problems"])
+    weights = {p: sum(t["weight"] for t in data["tests"] if t["problem"] == p) for p in grade.POINTS}
+    assert weights == grade.PUBLIC_POINTS
+    assert all(t["reason"].startswith("Problem ") and "not implemented yet" in t["reason"]
+               for t in data["tests"])
 
 
 def test_release_refuses_a_non_empty_outdir_and_unbalanced_markers(tmp_path):

@@ -1,0 +1,243 @@
+"""The grader: weights, hidden tests, time limits, attribution, isolation, Gradescope."""
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from aerial_mobility.instructor import grade, gradescope, mutations, release
+
+from conftest import ROOT
+
+
+def options():
+    """As root here, the unprivileged user may not reach this Python: then grade as root."""
+    return {"as_root": os.geteuid() == 0 and not grade.unprivileged_python_works()}
+
+
+ENDLESS = mutations.Mutation(
+    "a4_endless_loop", "A-4", "mistake", "an endless loop in the figure-8",
+    ((mutations.FTRAJ, "phase = 2 * t + np.pi / 2", "while True:\n            pass"),))
+
+
+def graded(tmp_path, *names, extra=(), **kw):
+    """The grade (hidden tests on) of the solution with these catalogue entries applied."""
+    by_name = {m.name: m for m in mutations.CATALOGUE}
+    patches = tuple(extra) + sum((by_name[n].patches for n in names), ())
+    mutations.apply(mutations.Mutation("mixed", "", "", "", patches), tmp_path)
+    start = time.monotonic()
+    result = grade.grade(tmp_path, grade.HIDDEN_TESTS, **kw, **options())
+    return result, time.monotonic() - start
+
+
+def test_an_endless_loop_loses_its_tests_and_the_grade_ends(tmp_path):
+    result, seconds = graded(tmp_path, extra=ENDLESS.patches, test_time_limit=2)
+    points = {r["problem"]: r["points"] for r in result.rows}
+    a4 = [t for t in result.tests if t.problem == "A-4"]
+    assert points["A-4"] == 0 and len(a4) == 6
+    assert all("time limit of 2 s reached" in t.reason for t in a4), [t.reason for t in a4]
+    assert seconds < 300
+
+
+def test_a_mistake_costs_its_own_problem_only_and_a_rewrite_nothing(tmp_path):
+    """The L1 predictor on the commanded thrust (B-3) with LQR from scipy's Riccati (A-3)."""
+    result, _ = graded(tmp_path, "b3_commanded_thrust", "a3_rewrite_riccati")
+    points = {r["problem"]: r["points"] for r in result.rows}
+    assert points["B-3"] <= grade.POINTS["B-3"] / 2
+    assert {p: v for p, v in points.items() if p != "B-3"} == {
+        p: v for p, v in grade.POINTS.items() if p != "B-3"}
+    assert result.hidden and result.total == 100 - (15 - points["B-3"])
+    weights = {p: sum(t.weight for t in result.tests if t.problem == p) for p in grade.POINTS}
+    assert weights == grade.POINTS                             # public + hidden = points
+    text = grade.format_grade(result)
+    assert "B-3: " in text and "test_b3_closed_loops" in text and "departs from the reference" in text
+
+
+def test_every_catalogue_entry_patches_the_current_solution(tmp_path):
+    kinds = {}
+    for m in mutations.CATALOGUE:
+        mutations.apply(m, tmp_path / m.name)
+        kinds.setdefault(m.problem, set()).add(m.kind)
+    assert all(kinds[p] == {"mistake", "rewrite"} for p in grade.POINTS), kinds
+
+
+def test_the_gradescope_bundle_grades_a_round_trip_submission(tmp_path):
+    """run_autograder on a fake /autograder: the student's project as Gradescope lays it out."""
+    root = tmp_path / "autograder"
+    bundle = tmp_path / "autograder.zip"
+    proc = subprocess.run([sys.executable, "-m", "aerial_mobility.instructor.release",
+                           str(tmp_path / "release"), "--gradescope-bundle", str(bundle)],
+                          cwd=ROOT, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    with zipfile.ZipFile(bundle) as z:
+        names = set(z.namelist())
+        assert {"setup.sh", "run_autograder", "pyproject.toml",
+                "aerial_mobility/instructor/grade.py",
+                "aerial_mobility/instructor/hidden_tests/test_hidden_2d.py"} <= names
+        assert z.getinfo("run_autograder").external_attr >> 16 & 0o111
+        setup = z.read("setup.sh").decode()
+        z.extractall(root / "source")
+    assert "pip install" in setup and "'control>=0.10'" in setup and "'pytest>=7'" in setup
+    submission = root / "submission" / "my-project"            # a student's folder, uploaded
+    release.write_release(submission)
+    assert release.fill_in(submission) == len(release.all_blocks())
+    env = dict(os.environ, AUTOGRADER_ROOT=str(root), AUTOGRADER_PYTHON=sys.executable,
+               AM_GRADE_OPTIONS="--as-root" if options()["as_root"] else "")
+    proc = subprocess.run(["bash", str(root / "source" / "run_autograder")], env=env,
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr
+    results = json.loads((root / "results" / "results.json").read_text())
+    assert results["score"] == 100
+    assert sum(t["max_score"] for t in results["tests"]) == pytest.approx(100)
+    assert all({"name", "score", "max_score", "output", "visibility"} <= set(t)
+               for t in results["tests"])
+    hidden = [t for t in results["tests"] if "tests/hidden/" in t["name"]]
+    assert hidden and all(t["visibility"] == "after_due_date" for t in hidden)
+
+
+def test_a_failed_autograder_run_still_writes_results(tmp_path):
+    root = tmp_path / "autograder"
+    (root / "submission").mkdir(parents=True)
+    (root / "source").mkdir()
+    (root / "source" / "run_autograder").write_text(gradescope.RUN_AUTOGRADER)
+    env = dict(os.environ, AUTOGRADER_ROOT=str(root), AUTOGRADER_PYTHON=sys.executable,
+               AM_GRADE_OPTIONS="--as-root" if options()["as_root"] else "")
+    env.pop("PYTHONPATH", None)
+    proc = subprocess.run(["bash", str(root / "source" / "run_autograder")], env=env,
+                          capture_output=True, text=True, timeout=60, cwd=root)
+    assert proc.returncode != 0
+    results = json.loads((root / "results" / "results.json").read_text())
+    assert results["score"] == 0 and "aerial_mobility" in results["output"]
+
+
+@pytest.mark.parametrize("args, named", [
+    (["--json", "/nonexistent-dir/g.json"], "--json"),
+    (["--gradescope", "/nonexistent-dir/r.json"], "--gradescope"),
+    (["--json", "/"], "--json"),
+    (["--hidden", "/nonexistent-dir"], "hidden tests"),
+    (["/nonexistent-submission"], "not a directory"),
+])
+def test_bad_outputs_are_refused_before_grading(args, named, tmp_path):
+    start = time.monotonic()
+    proc = subprocess.run([sys.executable, "-m", "aerial_mobility.instructor.grade", *args],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=120,
+                          env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert proc.returncode == 2 and proc.stdout == ""
+    [line] = proc.stderr.strip().splitlines()
+    assert line.startswith("grade: error:") and named in line
+    assert time.monotonic() - start < 30                      # nothing was graded
+
+
+def children(pid):
+    """Direct children of a process this test started (from /proc)."""
+    path = Path(f"/proc/{pid}/task/{pid}/children")
+    return [int(c) for c in path.read_text().split()] if path.exists() else []
+
+
+def test_sigterm_to_the_grader_ends_the_graded_tests(tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    extra = ["--as-root"] if options()["as_root"] else []
+    proc = subprocess.Popen([sys.executable, "-m", "aerial_mobility.instructor.grade", str(ROOT),
+                             *extra], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline, pytest_pid = time.monotonic() + 60, None
+        while time.monotonic() < deadline and pytest_pid is None:
+            for child in children(proc.pid):
+                try:
+                    if b"-m\x00pytest" in Path(f"/proc/{child}/cmdline").read_bytes():
+                        pytest_pid = child
+                except OSError:
+                    pass
+            time.sleep(0.1)
+        assert pytest_pid, "the grader never started its tests"
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 128 + signal.SIGTERM
+    assert err.strip().splitlines() == ["grade: interrupted (SIGTERM): the graded tests were stopped"]
+    assert not Path(f"/proc/{pytest_pid}").exists() or \
+        Path(f"/proc/{pytest_pid}/stat").read_text().split()[2] == "Z"
+
+
+# ---------------------------------------------------------- the checks, one by one
+def records(extra=(), modules=None, project=Path("/x/project")):
+    collected = {"tests/test_a.py::t1": {"problem": "A-1", "weight": 1.0},
+                 "tests/test_a.py::t2": {"problem": "A-1", "weight": 2.0}}
+    out = [{"collected": collected},
+           {"nodeid": "tests/test_a.py::t1", "when": "call", "outcome": "passed", "reason": ""}]
+    out += list(extra)
+    out.append({"done": True, "modules": modules if modules is not None else
+                {"aerial_mobility": str(project / "aerial_mobility" / "__init__.py")}})
+    return out
+
+
+def test_a_test_without_a_result_counts_as_failed_and_strangers_are_refused():
+    tests, finished = grade.collect_results(records(), Path("/x/project"), False, [], False)
+    by_id = {t.nodeid: t for t in tests}
+    assert finished and by_id["tests/test_a.py::t1"].outcome == "passed"
+    assert by_id["tests/test_a.py::t2"].outcome == "failed"
+    assert "no result" in by_id["tests/test_a.py::t2"].reason
+    with pytest.raises(grade.GradeError, match="not collected"):
+        grade.collect_results(records([{"nodeid": "tests/x.py::fake", "outcome": "passed"}]),
+                              Path("/x/project"), False, [], False)
+    with pytest.raises(grade.GradeError, match="imported aerial_mobility.instructor.vectorized "
+                                               "from /work/main"):
+        grade.collect_results(records(modules={
+            "aerial_mobility.instructor.vectorized": "/work/main/aerial_mobility/v.py"}),
+            Path("/x/project"), False, [], False)
+
+
+def test_a_skipped_test_is_reported_as_skipped_and_not_counted_against():
+    tests = [grade.TestResult("a", "A-1", 1.0, False, "passed"),
+             grade.TestResult("b", "A-1", 2.0, False, "skipped", "no Chromium")]
+    [a1] = [r for r in grade.score(tests, hidden=False) if r["problem"] == "A-1"]
+    assert a1["skipped"] == 1 and a1["failed"] == 0
+    assert a1["points"] == pytest.approx(10 * 1.0 / (grade.PUBLIC_POINTS["A-1"] - 2.0))
+
+
+@pytest.mark.skipif(os.geteuid() != 0 or not os.path.exists("/usr/bin/python3"),
+                    reason="the user switch needs root and /usr/bin/python3")
+def test_as_root_the_graded_process_runs_unprivileged_and_cannot_write_outside():
+    top = Path(tempfile.mkdtemp(prefix="am_grade_test_", dir=grade._reachable_tmp()))
+    try:
+        check_unprivileged(top)
+    finally:
+        shutil.rmtree(top)
+
+
+def check_unprivileged(top):
+    project = top / "project"
+    project.mkdir()
+    (project / "conftest.py").write_text("# the instructor's\n")
+    for name in ("home", "tmp"):
+        (top / name).mkdir()
+    ids = grade.resolve_user(None, False)
+    grade.hand_over(top, project, ids)
+    code = ("import os, sys\n"
+            "print(os.getuid())\n"
+            "open(os.path.join(sys.argv[1], 'tmp', 'ok'), 'w').write('x')\n"
+            "for target in (os.path.join(sys.argv[1], 'project', 'conftest.py'),\n"
+            "               os.path.join(sys.argv[1], 'project', 'new.py')):\n"
+            "    try:\n"
+            "        open(target, 'a').write('tampered')\n"
+            "        print('wrote', target)\n"
+            "    except PermissionError:\n"
+            "        print('refused')\n")
+    proc = subprocess.run(["/usr/bin/python3", "-c", code, str(top)], capture_output=True,
+                          text=True, preexec_fn=grade.drop_privileges(ids), cwd="/",
+                          timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == [str(ids[0]), "refused", "refused"]
+    assert (project / "conftest.py").read_text() == "# the instructor's\n"
