@@ -50,6 +50,7 @@ def test_stdout_on_a_full_device_is_one_line(tmp_path):
     assert line == "2d.py: cannot write to standard output: No space left on device", line
 
 
+@pytest.mark.uses("A1", "A2")
 def test_stdout_closed_early_like_head_is_no_traceback(tmp_path):
     """`python 2d.py 2 | head -1`: the reader goes away after one line."""
     env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT))
