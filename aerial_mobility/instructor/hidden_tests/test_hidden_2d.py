@@ -98,9 +98,11 @@ def test_a2_cascaded_control_matches_the_reference_at_random_states():
             for k, v in gains.items():
                 setattr(robot, k, v)
         p_d, v_d, a_d = random_demands(rng, i)
-        out.append(mismatches(f"Quadrotor_2D.cascaded_control (state {i})",
-                              stu.cascaded_control(p_d.copy(), v_d.copy(), a_d.copy()),
-                              ref.cascaded_control(p_d, v_d, a_d)))
+        ff = (rng.uniform(-3, 3), rng.uniform(-30, 30)) if i % 2 else ()   # A-5's omega_d, tau_d
+        out.append(mismatches(f"Quadrotor_2D.cascaded_control (state {i}"
+                              f"{', with omega_d, tau_d' if ff else ''})",
+                              stu.cascaded_control(p_d.copy(), v_d.copy(), a_d.copy(), *ff),
+                              ref.cascaded_control(p_d, v_d, a_d, *ff)))
     check(out)
 
 
@@ -114,13 +116,22 @@ def test_a2_closed_loop_on_the_reference_model():
                                       np.array([math.cos(t), 0.0]),
                                       np.array([-math.sin(t), -14.0]))   # f_d,y < 0 for a moment
 
+    flat = ref_traj.FlatFeedforward(ref_traj.RestToRest(2.0), G).update(0.01 * np.arange(201))
+
+    def with_feedforward(robot, k):                          # A-5's run: omega_d, tau_d given
+        return robot.cascaded_control(flat.p[k], flat.v[k], flat.a[k], flat.omega_d[k],
+                                      flat.tau_d[k])
+
     runs = []
     for cls in (student_with(S, dynamics=R.dynamics), R):
         robot = cls(seed=8)
         first = fly(robot, control, 200)
         robot.reset(seed=9)
-        runs.append(np.vstack([first, fly(robot, lambda r, k: control(r, 200 + k), 12)]))
-    check([compare_runs("A-2 cascaded control on the reference model", *runs)])
+        second = fly(robot, lambda r, k: control(r, 200 + k), 12)
+        robot.reset(seed=10)
+        runs.append(np.vstack([first, second, fly(robot, with_feedforward, 201)]))
+    check([compare_runs("A-2 cascaded control on the reference model (setpoint, f_d,y < 0, "
+                        "A-5's polynomial with feed-forward)", *runs)])
 
 
 @pytest.mark.A2(weight=1)
@@ -237,12 +248,6 @@ def test_a4_figure8_is_periodic_and_starts_where_it_should():
 
 
 # ------------------------------------------------------------------ A-5
-def feedforward_part(cls, robot, p_d, v_d, a_d, omega_d, tau_d):
-    """What omega_d and tau_d add to ``cls.cascaded_control`` (the feedback part cancels)."""
-    return (cls.cascaded_control(robot, p_d, v_d, a_d, omega_d, tau_d)
-            - cls.cascaded_control(robot, p_d, v_d, a_d, 0.0, 0.0))
-
-
 def random_flat_inputs(rng, n):
     a = rng.uniform(-8, 8, (n, 2))
     a[::4, 1] = rng.uniform(-30, -12, len(a[::4]))           # thrust pointing down
@@ -250,7 +255,7 @@ def random_flat_inputs(rng, n):
 
 
 @pytest.mark.A5(weight=3)
-def test_a5_polynomial_flatness_and_feedforward_match_the_reference():
+def test_a5_polynomial_and_flatness_match_the_reference():
     rng = np.random.default_rng(505)
     out = [mismatches("rest_to_rest_coefficients", student_traj.rest_to_rest_coefficients(),
                       ref_traj.rest_to_rest_coefficients(), atol=1e-9)]
@@ -262,29 +267,13 @@ def test_a5_polynomial_flatness_and_feedforward_match_the_reference():
     got = student_traj.flatness_2d(a[1], j[1], s[1], G)
     out += [mismatches(f"flatness_2d (one sample) {name}", x, y) for name, x, y in
             zip(("theta", "omega_d", "tau_d"), got, ref_traj.flatness_2d(a[1], j[1], s[1], G))]
-    for i in range(20):
-        robot = R()
-        set_state(robot, np.random.default_rng(5000 + i))
-        p_d, v_d, a_d = rng.uniform(-1, 1, 2), rng.uniform(-1, 1, 2), rng.uniform(-2, 2, 2)
-        omega_d, tau_d = rng.uniform(-3, 3), rng.uniform(-30, 30)
-        out.append(mismatches(f"feed-forward omega_d, tau_d in cascaded_control (state {i})",
-                              feedforward_part(S, robot, p_d, v_d, a_d, omega_d, tau_d),
-                              feedforward_part(R, robot, p_d, v_d, a_d, omega_d, tau_d)))
     check(out)
-
-
-class _ReferenceFeedback(R):
-    """The reference feedback with the student's feed-forward terms."""
-
-    def cascaded_control(self, p_d, v_d, a_d, omega_d=0., tau_d=0.):
-        return (R.cascaded_control(self, p_d, v_d, a_d)
-                + feedforward_part(S, self, p_d, v_d, a_d, omega_d, tau_d))
 
 
 @pytest.mark.A5(weight=3)
 def test_a5_closed_loop_on_the_polynomial_with_flatness_feedforward():
     runs = []
-    for traj_module, cls in ((student_traj, _ReferenceFeedback), (ref_traj, R)):
+    for traj_module, cls in ((student_traj, R), (ref_traj, R)):     # the reference vehicle
         for T in (2.0, 2 * math.pi):
             traj = traj_module.FlatFeedforward(traj_module.RestToRest(T), G)
             robot = cls(seed=31)
