@@ -134,7 +134,10 @@ CATALOGUE = [
       (FTRAJ, "phase = 2 * t + np.pi / 2\n        p = _stack(np.sin(t), 0.5 * np.cos(phase))\n        v = _stack(np.cos(t), -np.sin(phase))\n        a = _stack(-np.sin(t), -2 * np.cos(phase))\n        j = _stack(-np.cos(t), 4 * np.sin(phase))\n        s = _stack(np.sin(t), 8 * np.cos(phase))",
        "p = _stack(np.sin(t), -0.5 * np.sin(2 * t))\n        v = _stack(np.cos(t), -np.cos(2 * t))\n        a = _stack(-np.sin(t), 2 * np.sin(2 * t))\n        j = _stack(-np.cos(t), 4 * np.cos(2 * t))\n        s = _stack(np.sin(t), -8 * np.sin(2 * t))")),
     # ---------------------------------------------------------------- A-5
-    M("a5_power_not_falling", "A-5", "derivatives at tau = 1 as i**k instead of i (i-1) ... (i-k+1)",
+    M("a5_rhs_off_by_one", "A-5", "index slip in the right-hand side: s'(1) = 1 instead of s(1) = 1",
+      (FTRAJ, "    values[4] = 1.0\n    return np.linalg.solve(conditions, values)",
+       "    values[5] = 1.0\n    return np.linalg.solve(conditions, values)")),
+    C("a5_rewrite_powers", "A-5", "end conditions with i**k (equivalent to the falling factorials given the lower ones)",
       (FTRAJ, "conditions[4 + k] = [_falling(i, k) for i in range(9)]",
        "conditions[4 + k] = [float(i) ** k for i in range(9)]")),
     M("a5_boundary_swapped", "A-5", "four conditions at the end and five at the start (snap at 0)",

@@ -274,8 +274,8 @@ def test_a5_polynomial_and_flatness_match_the_reference():
 def test_a5_closed_loop_on_the_polynomial_with_flatness_feedforward():
     runs = []
     for traj_module, cls in ((student_traj, R), (ref_traj, R)):     # the reference vehicle
-        for T in (2.0, 2 * math.pi):
-            traj = traj_module.FlatFeedforward(traj_module.RestToRest(T), G)
+        for T, end in ((2.0, (1.0, 0.0)), (2 * math.pi, (1.0, 0.6))):   # and a climb
+            traj = traj_module.FlatFeedforward(traj_module.RestToRest(T, end=end), G)
             robot = cls(seed=31)
             n = int(T / robot.dt + 1)
             ref = traj.update(robot.dt * np.arange(n))
