@@ -285,7 +285,7 @@ def test_a5_closed_loop_on_the_polynomial_with_flatness_feedforward():
                                           ref.tau_d[k])
             runs.append(fly(robot, control, min(n, 320)))
     check([compare_runs("A-5 polynomial with feed-forward, T = 2", runs[0], runs[2]),
-           compare_runs("A-5 polynomial with feed-forward, T = 2 pi", runs[1], runs[3])])
+           compare_runs("A-5 polynomial with feed-forward, T = 2 pi, to [1, 0.6]", runs[1], runs[3])])
 
 
 @pytest.mark.A5(weight=1)
