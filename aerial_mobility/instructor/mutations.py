@@ -326,7 +326,8 @@ def main(argv=None):
         points = {r["problem"]: r["points"] for r in result.rows}
         why = verdict(m, result, baseline)
         bad += bool(why)
-        line = (f"| {m.name} | {m.kind} | {m.problem} | {m.what} | {baseline[m.problem]:g} / "
+        what = m.what.replace("|", "\\|")
+        line = (f"| {m.name} | {m.kind} | {m.problem} | {what} | {baseline[m.problem]:g} / "
                 f"{grade.POINTS[m.problem]} | {points[m.problem]:g} | {cascade(m, result, baseline)}"
                 f" | {result.total:g} | {why or 'ok'} |")
         rows.append(line)
