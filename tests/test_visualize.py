@@ -100,6 +100,67 @@ def test_three_snapshots_differ_and_show_the_vehicle(html, tmp_path):
     assert orange_counts[0] < orange_counts[2]
 
 
+def test_camera_fit_keeps_every_path_point_in_the_frame_and_fills_it():
+    """Without Chromium too: seen through the fitted camera (a pinhole with meshcat's 75 deg
+    vertical field of view, 4:3), every flown and desired point of question 2 lies inside the
+    frame, and the paths fill it (the frame is not much larger than needed)."""
+    results = [ex.execute(run, noise=False) for run in (ex.q2_3d("setpoint", total_time=4.0),
+                                                         ex.q2_3d("spiral"))]
+    points = vz.scene_points(results, planar=False)
+    assert points[:, 2].max() > 4.5                      # the spiral's top is in the set
+    direction = np.array(vz.VIEW_3D) / np.linalg.norm(vz.VIEW_3D)
+    target, d = vz.fit_view(points, direction, pad=0.0)
+    camera = target + d * direction
+    forward = -direction
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    rel = points - camera
+    depth = rel @ forward
+    assert depth.min() > 0                               # all in front of the camera
+    tan_v = np.tan(np.radians(75.0) / 2)
+    x, y = (rel @ right) / depth / (tan_v * 4 / 3), (rel @ up) / depth / tan_v   # -1..1 = frame
+    assert np.abs(x).max() < 1 and np.abs(y).max() < 1
+    assert max(np.abs(x).max(), np.abs(y).max()) > 0.85
+    assert abs(y.max() + y.min()) < 0.05                 # centred vertically
+
+
+def orange_pixels(img):
+    """Mask of the first run's colour (0xff6a00, shaded by the lights) in an RGB image."""
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    return (r > 0.6) & (g > 0.2) & (g < 0.55) & (b < 0.25)
+
+
+def vehicle_only_html(results):
+    """The offline HTML of ``results`` with every trail hidden: the only pixels in the
+    first run's colour are then its vehicle's body."""
+    with vz.session() as vis:
+        vz.build_scene(vis, results)
+        for r in results:
+            vis["runs"][r.run.variant]["trail"].set_property("visible", False)
+        return vz.offline_html(vis)
+
+
+@pytest.mark.skipif(vz.find_chromium() is None,
+                    reason="Chromium is not installed (apt-get install -y chromium)")
+@pytest.mark.parametrize("task, times", [("spiral", (1.0, 4.0, 8.0)), ("setpoint", (1.0, 8.0))])
+def test_camera_keeps_the_vehicle_in_the_picture(task, times, tmp_path):
+    """`quadrotor.py 2 --task spiral --snapshots 1 4 8` (and the setpoint): the vehicle is in
+    every snapshot, away from the border, at a size one can see."""
+    import matplotlib.image
+    html = vehicle_only_html([ex.execute(ex.q2_3d(task))])
+    counts = {}
+    for t in times:
+        img = matplotlib.image.imread(vz.snapshot(html, t, tmp_path / f"{task}_{t}.png"))[..., :3]
+        rows, cols = np.nonzero(orange_pixels(img))
+        counts[t] = len(rows)
+        assert len(rows) > 20, f"{task}: vehicle not visible at t = {t} s ({len(rows)} pixels)"
+        height, width = img.shape[:2]
+        assert 0.02 * height < rows.mean() < 0.98 * height, (task, t, rows.mean())
+        assert 0.02 * width < cols.mean() < 0.98 * width, (task, t, cols.mean())
+    print(f"{task}: vehicle pixels at t = " + ", ".join(f"{t:g} s: {n}" for t, n in counts.items()))
+
+
 def test_cli_with_visualisation_and_no_wait_leaves_no_server(run, tmp_path):
     before = set(meshcat_servers())
     out = tmp_path / "q.html"
@@ -161,6 +222,7 @@ def test_meshcat_failing_to_start_is_reported_once_and_the_run_completes(monkeyp
     status = cli.main("2d", ["2", "--no-plot", "--no-wait", "--setpoint", "1", "1",
                              "--total-time", "1"])
     captured = capsys.readouterr()
+    sys.stderr.write(captured.err)   # in the release, a stub's one line names the problem
     assert status == 0
     assert captured.err.count("meshcat could not start") == 1
     assert "available port" in captured.err

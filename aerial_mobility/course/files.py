@@ -33,6 +33,9 @@ def atomic_path(path):
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix or ".tmp",
                                dir=path.parent if str(path.parent) else ".")
     os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)         # mkstemp makes it private (0600); give it a normal file's mode
     try:
         os.chmod(tmp, 0o666 & ~_umask())             # mkstemp makes 0600: as open() would
         yield Path(tmp)
