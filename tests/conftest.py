@@ -134,10 +134,10 @@ def pytest_collection_modifyitems(config, items):
         uses = item.get_closest_marker("uses")     # an ungraded test that needs these problems
         if uses is not None:
             unfinished = _unfinished_problems() if unfinished is None else unfinished
-            missing = [p for p in uses.args if f"{p[0]}-{p[1]}" in unfinished]
+            missing = [f"{p[0]}-{p[1]}" for p in uses.args if f"{p[0]}-{p[1]}" in unfinished]
             if missing:
                 item.add_marker(pytest.mark.skip(
-                    reason=f"needs Problem {missing[0][0]}-{missing[0][1]} (not implemented yet)"))
+                    reason=f"needs Problem {', '.join(missing)} (not implemented yet)"))
 
 
 def pytest_collection_finish(session):

@@ -45,7 +45,6 @@ def test_titles_are_words_built_from_the_run():
     assert swept.endswith("spiral, yaw_d = 0, gains K_Ptau=150 K_Dtau=25")
 
 
-@pytest.mark.A2
 def test_2d_setpoint_figure_has_units_apart_desired_lines_and_step_marks(setpoint_2d):
     fig = plotting.run_figure(setpoint_2d)
     fig.canvas.draw()
@@ -84,7 +83,6 @@ def test_2d_setpoint_figure_has_units_apart_desired_lines_and_step_marks(setpoin
     plotting._pyplot().close(fig)
 
 
-@pytest.mark.A4
 def test_figure8_theta_is_the_references_flatness_attitude():
     """theta_ref = -atan2(a_x, a_y + g) with the figure-8's own a_d (computed here by hand)."""
     result = ex.execute(ex.q4_2d(total_time=2.0), noise=False)
@@ -98,7 +96,6 @@ def test_figure8_theta_is_the_references_flatness_attitude():
     plotting._pyplot().close(fig)
 
 
-@pytest.mark.B3
 def test_b3_figure_shows_the_disturbance_against_its_estimate(tmp_path):
     result = ex.execute(ex.q3_3d("setpoint", "integral", "constant", 3.0, total_time=6.0),
                         noise=False)
@@ -125,7 +122,6 @@ def test_b3_figure_shows_the_disturbance_against_its_estimate(tmp_path):
     plotting._pyplot().close("all")
 
 
-@pytest.mark.B2
 def test_sweep_heat_map_names_the_swept_gains_and_marks_diverged_and_best_cells(tmp_path):
     run = ex.q2_3d("spiral")
     axes = [sweep.Axis("K_P", np.array([2.0, 10.0])), sweep.Axis("K_D", np.array([0.5, 4.0]))]
@@ -150,7 +146,6 @@ def test_sweep_heat_map_names_the_swept_gains_and_marks_diverged_and_best_cells(
     assert path.name == "3d_q2_spiral_yaw_zero_gains_6_4_150_25_sweep_K_P_K_D_rmse.png"
 
 
-@pytest.mark.A2
 def test_a2_figure_needs_no_a5_stub(setpoint_2d, monkeypatch):
     """In a student release with A-5 not done yet, the A-2 figure is drawn without theta_ref."""
     from aerial_mobility import trajectories

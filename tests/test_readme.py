@@ -17,6 +17,8 @@ FOUND = ({m.strip() for m in re.findall(r"^(python (?:2d|quadrotor)\.py [^#\n`]*
 COMMANDS = sorted(c for c in FOUND if len(c.split()) > 3)
 
 
+@pytest.mark.skipif((ROOT / ".aerial_mobility_release").exists(),
+                    reason="a student release: its README is the student one")
 def test_the_readme_shows_commands():
     assert len(COMMANDS) >= 6, COMMANDS
 

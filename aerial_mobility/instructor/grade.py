@@ -27,13 +27,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import release
+from .points import POINTS, PUBLIC_POINTS
 
 ROOT = release.ROOT
-POINTS = {"A-1": 10, "A-2": 10, "A-3": 10, "A-4": 10, "A-5": 10,
-          "B-1": 15, "B-2": 20, "B-3": 15}
-#: Points carried by the public tests (the student release's); the hidden tests carry the rest.
-PUBLIC_POINTS = {"A-1": 3, "A-2": 3, "A-3": 3, "A-4": 3, "A-5": 3,
-                 "B-1": 4.5, "B-2": 6, "B-3": 4.5}
 HIDDEN_TESTS = ROOT / "aerial_mobility" / "instructor" / "hidden_tests"
 REFERENCE_NAME = "am_reference"
 DEFAULT_TIME_LIMIT = 1800.0        # the whole grade (each test has its own limit too)

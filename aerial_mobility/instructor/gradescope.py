@@ -16,9 +16,7 @@ import tomllib
 import zipfile
 from pathlib import Path
 
-from . import release
-
-ROOT = release.ROOT
+ROOT = Path(__file__).resolve().parents[2]
 #: What the bundle carries: the instructor's project (solution, hidden tests, grader).
 SOURCES = ("aerial_mobility", "tests", "2d.py", "quadrotor.py", "pyproject.toml")
 

@@ -302,27 +302,30 @@ def test_the_release_installs_only_packages_it_ships(student):
 def test_a_bare_pytest_in_the_release_imports_the_students_package(student, tmp_path):
     out, _ = student
     runner = tmp_path / "pytest_script.py"                  # as the `pytest` console script:
-    runner.write_text("import sys, pytest\nsys.exit(pytest.main())\n")    # cwd not on sys.path
-    results = tmp_path / "results.json"
-    env = dict(ENV, PYTHONPATH=str(ROOT), AM_GRADE_RESULTS=str(results))  # another copy on the path
+    runner.write_text("import sys, pytest\nstatus = pytest.main()\n"       # cwd not on sys.path
+                      "print('modules from', sorted({m.__file__.rsplit('/aerial_mobility/', 1)[0]\n"
+                      "    for n, m in sys.modules.items() if n.startswith('aerial_mobility')}))\n"
+                      "sys.exit(status)\n")
+    env = dict(ENV, PYTHONPATH=str(ROOT))                  # another copy on the path
     proc = subprocess.run([sys.executable, str(runner), "-q", "-p", "no:cacheprovider",
                            "tests/test_metrics.py"], cwd=out, env=env, capture_output=True,
                           text=True, timeout=300, stdin=subprocess.DEVNULL)
     assert proc.returncode == 0, proc.stdout[-2000:]
-    assert json.loads(results.read_text())["package"] == str(out.resolve() / "aerial_mobility")
+    assert f"modules from [{str(out.resolve())!r}]" in proc.stdout, proc.stdout[-500:]
 
 
 def test_stub_failures_that_check_an_exit_status_name_their_problem(student):
     out, _ = student
     proc = subprocess.run(
-        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rf",
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rs",
          "tests/test_errors.py::test_ctrl_c_during_a_run_ends_with_one_line",
          "tests/test_visualize.py::"
          "test_meshcat_failing_to_start_is_reported_once_and_the_run_completes"],
         cwd=out, env=dict(ENV, PYTHONPATH=str(out)), capture_output=True, text=True,
         timeout=300, stdin=subprocess.DEVNULL)
-    failed = [l for l in proc.stdout.splitlines() if l.startswith("FAILED")]
-    assert len(failed) == 2, proc.stdout[-3000:]
-    assert "Problem B-2 not implemented yet" in proc.stdout
-    assert "Problem A-2 not implemented yet" in proc.stdout
+    # ungraded tests that need unfinished problems are skipped, naming them
+    skipped = [l for l in proc.stdout.splitlines() if l.startswith("SKIPPED")]
+    assert len(skipped) == 2 and "failed" not in proc.stdout, proc.stdout[-3000:]
+    assert "needs Problem B-1, B-2 (not implemented yet)" in proc.stdout
+    assert "needs Problem A-1, A-2 (not implemented yet)" in proc.stdout
     assert "assert 1 ==" not in proc.stdout
