@@ -25,7 +25,6 @@ def html():
         return vz.offline_html(vis)
 
 
-@pytest.mark.B2
 def test_html_is_offline_and_holds_the_animation(html):
     urls = set(re.findall(r"https?://[^\s\"'<>()]+", html))
     assert urls <= {XML_NAMESPACE}, urls - {XML_NAMESPACE}
@@ -47,7 +46,6 @@ def test_html_is_offline_and_holds_the_animation(html):
     assert sum(p.startswith(base + "/quad/arm") for p in drawn) == 4
 
 
-@pytest.mark.A2
 def test_poses_put_the_planar_vehicle_in_the_xz_plane():
     result = ex.execute(ex.q2_2d((1.0, 1.0), total_time=1.0), noise=False)
     T = vz.poses(result.log, planar=True)
@@ -61,7 +59,6 @@ def test_poses_put_the_planar_vehicle_in_the_xz_plane():
 
 @pytest.mark.skipif(vz.find_chromium() is None,
                     reason="Chromium is not installed (apt-get install -y chromium)")
-@pytest.mark.B2
 def test_three_snapshots_differ_and_show_the_vehicle(html, tmp_path):
     import matplotlib.image
     images, orange_counts = [], []
@@ -82,7 +79,6 @@ def test_three_snapshots_differ_and_show_the_vehicle(html, tmp_path):
     assert orange_counts[0] < orange_counts[2]
 
 
-@pytest.mark.B2
 def test_camera_fit_keeps_every_path_point_in_the_frame_and_fills_it():
     """Without Chromium too: seen through the fitted camera (a pinhole with meshcat's 75 deg
     vertical field of view, 4:3), every flown and desired point of question 2 lies inside the
@@ -126,7 +122,6 @@ def vehicle_only_html(results):
 
 @pytest.mark.skipif(vz.find_chromium() is None,
                     reason="Chromium is not installed (apt-get install -y chromium)")
-@pytest.mark.B2
 @pytest.mark.parametrize("task, times", [("spiral", (1.0, 4.0, 8.0)), ("setpoint", (1.0, 8.0))])
 def test_camera_keeps_the_vehicle_in_the_picture(task, times, tmp_path):
     """`quadrotor.py 2 --task spiral --snapshots 1 4 8` (and the setpoint): the vehicle is in
@@ -145,7 +140,7 @@ def test_camera_keeps_the_vehicle_in_the_picture(task, times, tmp_path):
     print(f"{task}: vehicle pixels at t = " + ", ".join(f"{t:g} s: {n}" for t, n in counts.items()))
 
 
-@pytest.mark.A2
+@pytest.mark.uses("A1", "A2")
 def test_meshcat_failing_to_start_is_reported_once_and_the_run_completes(monkeypatch, capsys,
                                                                          tmp_path):
     import meshcat
@@ -165,7 +160,6 @@ def test_meshcat_failing_to_start_is_reported_once_and_the_run_completes(monkeyp
     assert "setpoint_1_1" in captured.out                    # the table was printed
 
 
-@pytest.mark.A2
 def test_snapshots_without_chromium_fail_in_one_line(monkeypatch, capsys, tmp_path):
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(vz, "find_chromium", lambda: None)

@@ -245,7 +245,7 @@ def student_readme(blocks):
 
     No line numbers: they go stale as soon as a student edits a file.
     """
-    from .grade import POINTS
+    from .points import POINTS
     order = {problem: i for i, problem in enumerate(POINTS)}
     rows, seen, listed = [], set(), set()
     for b in sorted(blocks, key=lambda b: (order.get(b.problem.split(" ")[0], len(order)),
@@ -490,6 +490,8 @@ def build_parser():
                         help="directory to write the student project to (outside the project)")
     parser.add_argument("--force", action="store_true",
                         help=f"replace OUTDIR if a previous release wrote it (its {RELEASE_STAMP})")
+    parser.add_argument("--gradescope-bundle", metavar="ZIP",
+                        help="also write the Gradescope autograder bundle (see gradescope.py)")
     return parser
 
 
@@ -512,6 +514,9 @@ def main(argv=None, root=None):
     problems = sorted({b.problem.split(" ")[0] for b in blocks})
     print(f"student release written to {args.outdir}: {len(blocks)} solution blocks replaced "
           f"({', '.join(problems)})")
+    if args.gradescope_bundle:
+        from . import gradescope
+        return gradescope.main([args.gradescope_bundle])
     return 0
 
 
