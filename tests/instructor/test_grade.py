@@ -105,7 +105,9 @@ def test_the_gradescope_bundle_grades_a_round_trip_submission(tmp_path):
 def test_a_failed_autograder_run_still_writes_results(tmp_path):
     root = tmp_path / "autograder"
     (root / "submission").mkdir(parents=True)
-    (root / "source").mkdir()
+    (root / "source" / "aerial_mobility").mkdir(parents=True)      # a broken bundle (cwd is
+    (root / "source" / "aerial_mobility" / "__init__.py").write_text(  # first on the path,
+        "raise ImportError('a broken aerial_mobility bundle')\n")       # whatever is installed)
     (root / "source" / "run_autograder").write_text(gradescope.RUN_AUTOGRADER)
     env = dict(os.environ, AUTOGRADER_ROOT=str(root), AUTOGRADER_PYTHON=sys.executable,
                AM_GRADE_OPTIONS="--as-root" if options()["as_root"] else "")
