@@ -67,3 +67,26 @@ def test_run_metrics_marks_zero_step_axes():
     assert m["rise_time"]["x"] == pytest.approx(math.log(9) / 2, abs=0.011)
     assert m["energy"] == pytest.approx(2.0)
     assert set(m["rmse"]) == {"x", "y", "combined"}
+
+
+def test_peak_attitude_2d_and_the_tilt_of_known_rotations():
+    theta = np.array([0.1, -0.7, 0.3])
+    omega = np.array([-2.0, 1.5, 0.0])
+    assert metrics.peak_attitude(theta, omega) == {"theta": 0.7, "omega": 2.0}
+    half = lambda angle: (math.cos(angle / 2), math.sin(angle / 2))
+    c, s = half(0.4)
+    assert metrics.tilt_angle([c, s, 0.0, 0.0]) == pytest.approx(0.4, abs=1e-15)    # roll
+    c, s = half(1.2)
+    assert metrics.tilt_angle([c, 0.0, 0.0, s]) == 0.0                              # yaw only
+    c, s = half(0.7)
+    r = s / math.sqrt(2)
+    assert metrics.tilt_angle([c, r, r, 0.0]) == pytest.approx(0.7, abs=1e-15)
+    # yaw 1.0 then pitch 0.5 (q = q_z (x) q_y): the tilt is the pitch
+    (cz, sz), (cy, sy) = half(1.0), half(0.5)
+    q = [cz * cy, -sz * sy, cz * sy, sz * cy]
+    assert metrics.tilt_angle(q) == pytest.approx(0.5, abs=1e-15)
+    # small angles keep their precision (arccos(R22) would not)
+    c, s = half(1e-9)
+    assert metrics.tilt_angle([c, s, 0.0, 0.0]) == pytest.approx(1e-9, rel=1e-12)
+    qs = np.array([[1.0, 0.0, 0.0, 0.0], [c, s, 0.0, 0.0], q])
+    assert metrics.peak_attitude(quaternion=qs)["tilt"] == pytest.approx(0.5, abs=1e-15)

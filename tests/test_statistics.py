@@ -72,6 +72,6 @@ def test_without_the_vectorised_module_the_batch_loops_over_scalar_seeds(monkeyp
     assert summary.metrics["rmse"]["combined"] == pytest.approx(np.mean(singles), rel=1e-12)
     assert summary.std["rmse"]["combined"] == pytest.approx(np.std(singles), rel=1e-9)
     blog = simulate_batch(ex.q2_2d((1.0, 1.0)), 3, seed=0,
-                          gains={"K_Ptau": [150, 0.5, 150], "K_Dtau": [25, 0.0, 25]})
+                          gains={"K_Ptau": [150, 0.5, 150], "K_Dtau": [25, 0.0, 25]}, keep_log=True)
     assert list(blog.diverged_step >= 0) == [False, True, False]
     assert blog.p.shape == (629, 3, 2) and np.isnan(blog.p[-1, 1]).all()

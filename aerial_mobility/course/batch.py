@@ -5,21 +5,56 @@ copies are stepped together in numpy arrays; without it (the student
 release) they are run one after the other on the scalar vehicles, with seeds
 ``seed, seed + 1, ...`` -- slower, same interface, and then the numbers are
 exactly those of the single runs with those seeds.
+
+How a large batch runs (issue 14):
+
+- **Chunks.** The copies are split into chunks of :data:`CHUNK` copies (the last one
+  shorter), each its own batch vehicle: its arrays stay in the core's cache, and its noise
+  comes from its own stream, ``SeedSequence(seed).spawn(...)`` child number c for chunk c.
+  So copy i's numbers depend on the seed and on N, never on how the chunks are scheduled.
+- **Threads.** The chunks are stepped on a small thread pool (:data:`WORKERS` threads;
+  numpy releases the GIL inside its loops, so two chunks really run at once), each worker
+  taking the next chunk from a queue and stepping it :data:`SLICE` steps before handing it
+  back, so the workers stay busy until the last step. No BLAS call is made in the step.
+- **Metrics as the batch runs.** Each chunk accumulates the metrics sample by sample
+  (:class:`~aerial_mobility.metrics.RunningMetrics`): memory is O(N), whatever the horizon.
+  ``keep_log=True`` also keeps every sample (tests, or to draw the copies).
 """
+import os
+import queue
+import threading
+
 import numpy as np
+
+from .. import metrics
 
 try:
     from ..instructor import vectorized
 except ImportError:           # the student release: no vectorised control laws
     vectorized = None
 
+CHUNK = 2048                  # copies per chunk: ~40 live rows of 16 kB fit a 2 MB L2 cache
+WORKERS = min(2, os.cpu_count() or 1)
+SLICE = 64                    # steps a worker advances a chunk before taking the next one
+
 
 class BatchLog:
-    """Samples of a batch run: ``p[k, i]`` is copy i before step k (like ``RunLog``)."""
+    """What a batch run returns.
 
-    def __init__(self, t, ref, p, u, u_cmd, diverged_step):
+    ``metrics`` holds one :func:`~aerial_mobility.metrics.run_metrics` dictionary per copy
+    (``None`` for a copy that diverged), ``diverged_step`` (N,) the step after which copy i
+    was seen diverged (-1 if never). With ``keep_log`` the samples too: ``p[k, i]`` is copy i
+    before step k (like ``RunLog``), ``u``/``u_cmd`` the forces applied/commanded at step k,
+    ``attitude`` the peak-attitude signals (2D ``theta``, ``omega``; 3D ``quaternion``);
+    otherwise those are ``None``.
+    """
+
+    def __init__(self, t, ref, diverged_step, metrics, p=None, u=None, u_cmd=None,
+                 attitude=None):
         self.t, self.ref, self.p, self.u, self.u_cmd = t, ref, p, u, u_cmd
-        self.diverged_step = diverged_step          # (N,) step of divergence, -1 if none
+        self.diverged_step = diverged_step
+        self.metrics = metrics
+        self.attitude = attitude
 
 
 class ScalarLoop:
@@ -47,53 +82,226 @@ class ScalarLoop:
     sigma_r = _each("sigma_r")
 
 
+class Chunks:
+    """N copies as consecutive chunks of batch vehicles, used like one batch vehicle.
+
+    Setting ``sigma_t``/``sigma_r`` sets every chunk; ``set_gains``, ``set_l1`` and
+    ``set_lqr`` take per-copy values for all N copies; reading a state (``p``, ``q``,
+    ``theta``, ...) gives all N copies, chunks concatenated.
+    """
+
+    def __init__(self, vehicles):
+        self.__dict__["vehicles"] = vehicles
+        self.__dict__["bounds"] = np.cumsum([0] + [v.n for v in vehicles])
+        self.__dict__["n"] = int(self.bounds[-1])
+        self.__dict__["dt"] = vehicles[0].dt
+
+    def _slices(self, value):
+        """Copy i's value for each chunk: a per-copy (N, ...) array, a list, or one value."""
+        if isinstance(value, (list, tuple)) and len(value) == self.n and np.ndim(value) != 1:
+            return [value[lo:hi] for lo, hi in zip(self.bounds[:-1], self.bounds[1:])]
+        array = np.asarray(value)
+        if array.ndim >= 1 and array.shape[0] == self.n and self.n > 1:
+            return [array[lo:hi] for lo, hi in zip(self.bounds[:-1], self.bounds[1:])]
+        return [value] * len(self.vehicles)
+
+    def set_gains(self, **gains):
+        for name, value in gains.items():
+            for vehicle, part in zip(self.vehicles, self._slices(value)):
+                vehicle.set_gains(**{name: part})
+
+    def set_l1(self, A_s, lpf_alpha):
+        for vehicle, a, alpha in zip(self.vehicles, self._slices(A_s), self._slices(lpf_alpha)):
+            vehicle.set_l1(a, alpha)
+
+    def set_lqr(self, Q_list, R_list):
+        # one (Q, R) for all (a diagonal or a matrix), or a list of one per copy
+        single = lambda x: np.ndim(x[0]) == 0 or np.ndim(x) == 2
+        split = lambda x: [x] * len(self.vehicles) if single(x) else self._slices(list(x))
+        Qs, Rs = split(Q_list), split(R_list)
+        for vehicle, Q, R in zip(self.vehicles, Qs, Rs):
+            vehicle.set_lqr(Q, R)
+
+    def __getattr__(self, name):
+        parts = [getattr(v, name) for v in self.vehicles]
+        if isinstance(parts[0], np.ndarray) and parts[0].ndim >= 1:
+            return np.concatenate(parts)
+        return parts[0]
+
+    def __setattr__(self, name, value):
+        for vehicle in self.vehicles:
+            setattr(vehicle, name, value)
+
+
+def _noise_slice(noise, lo, hi):
+    """Injected noise ``step -> (N, k) draws`` restricted to copies lo..hi."""
+    return lambda step: tuple(np.asarray(x)[lo:hi] for x in noise(step))
+
+
 def make_batch(run, n, seed=None, noise=None, gains=None):
     """The batch vehicle of an :class:`~aerial_mobility.course.experiments.Run`: ``n`` copies with
-    the run's settings, optionally overriding gains with (N,) arrays."""
+    the run's settings, optionally overriding gains with (N,) arrays.
+
+    With the vectorised module: :class:`Chunks` of at most :data:`CHUNK` copies, chunk c's
+    noise seeded with child c of ``SeedSequence(seed)``; without it: a :class:`ScalarLoop`.
+    """
     if vectorized is None:
         if noise is not None:
             raise ValueError("injected noise needs aerial_mobility.instructor.vectorized")
         return ScalarLoop(run, n, seed, gains)
-    if run.vehicle == "2d":
-        batch = vectorized.Quadrotor2DBatch(n, seed, noise)
-    else:
-        adaptive = run.controller if run.controller in ("integral", "l1") else "integral"
-        batch = vectorized.QuadrotorBatch(n, seed, noise, adaptive=adaptive)
+    bounds = list(range(0, n, CHUNK)) + [n]
+    streams = np.random.SeedSequence(seed).spawn(len(bounds) - 1)
+    vehicles = []
+    for lo, hi, stream in zip(bounds[:-1], bounds[1:], streams):
+        part = None if noise is None else _noise_slice(noise, lo, hi)
+        if run.vehicle == "2d":
+            vehicles.append(vectorized.Quadrotor2DBatch(hi - lo, stream, part))
+        else:
+            adaptive = run.controller if run.controller in ("integral", "l1") else "integral"
+            vehicles.append(vectorized.QuadrotorBatch(hi - lo, stream, part, adaptive=adaptive))
+    batch = Chunks(vehicles)
     settings = dict(run.settings)
+    proto = vehicles[0]._proto
     if "Q_lqr" in settings or "R_lqr" in settings:
-        batch.set_lqr(settings.pop("Q_lqr", batch._proto.Q_lqr),
-                      settings.pop("R_lqr", batch._proto.R_lqr))
+        batch.set_lqr(settings.pop("Q_lqr", proto.Q_lqr), settings.pop("R_lqr", proto.R_lqr))
     if "A_s" in settings or "lpf_alpha" in settings:
-        batch.set_l1(settings.pop("A_s", batch._proto.A_s),
-                     settings.pop("lpf_alpha", batch._proto.lpf_alpha))
+        batch.set_l1(settings.pop("A_s", proto.A_s), settings.pop("lpf_alpha", proto.lpf_alpha))
     theta0 = settings.pop("theta", None)
     batch.set_gains(**settings)
     if gains:
         batch.set_gains(**gains)
     if theta0 is not None:
-        batch.theta = np.full(n, float(theta0))
+        for vehicle in vehicles:
+            vehicle.theta = np.full(vehicle.n, float(theta0))
     return batch
 
 
-def _loop(run, loop, steps):
+def _loop(run, loop, steps, keep_log):
     """Run the copies of a :class:`ScalarLoop` one by one with :func:`simulate`."""
     from .experiments import AXES, DISTURBANCES
     from .simulation import CONTROLLERS, simulate
-    dim, n_u = len(AXES[run.vehicle]), (2 if run.vehicle == "2d" else 4)
-    p = np.full((steps, loop.n, dim), np.nan)
-    u, u_cmd = np.full((steps, loop.n, n_u), np.nan), np.full((steps, loop.n, n_u), np.nan)
-    diverged_step = np.full(loop.n, -1)
+    axes = AXES[run.vehicle]
+    dim, n_u = len(axes), (2 if run.vehicle == "2d" else 4)
+    if keep_log:
+        p = np.full((steps, loop.n, dim), np.nan)
+        u, u_cmd = np.full((steps, loop.n, n_u), np.nan), np.full((steps, loop.n, n_u), np.nan)
+    diverged_step, per_copy = np.full(loop.n, -1), []
     for i, robot in enumerate(loop.robots):
         log = simulate(robot, CONTROLLERS[run.vehicle, run.controller], run.trajectory,
                        run.total_time, DISTURBANCES[run.disturbance])
         k = len(log.t)
-        p[:k, i], u[:k, i], u_cmd[:k, i] = log.p, log.u, log.u_cmd
+        if keep_log:
+            p[:k, i], u[:k, i], u_cmd[:k, i] = log.p, log.u, log.u_cmd
         if log.diverged:
             diverged_step[i] = k
-    return p, u, u_cmd, diverged_step
+            per_copy.append(None)
+        else:
+            per_copy.append(metrics.run_metrics(log.t, log.p, log.ref.p, log.u, axes,
+                                                run.trajectory.step_target, log.u_cmd,
+                                                **metrics.attitude_signals(log)))
+    if keep_log:
+        return diverged_step, per_copy, dict(p=p, u=u, u_cmd=u_cmd)
+    return diverged_step, per_copy, {}
 
 
-def simulate_batch(run, n, seed=None, noise=None, gains=None, batch=None):
+def _chunk_steps(run, vehicle, ref, d, t, keep_log, out):
+    """Step one chunk through the whole run, a generator that pauses every :data:`SLICE` steps.
+
+    Fills ``out`` with the chunk's per-copy metrics, divergence steps and, with
+    ``keep_log``, its samples.
+    """
+    from .experiments import AXES
+    from .simulation import CONTROLLERS
+    control = CONTROLLERS[run.vehicle, run.controller]   # the scalar dispatch serves both
+    n, steps = vehicle.n, len(t)
+    peaks = ("theta", "omega") if run.vehicle == "2d" else ("tilt",)
+    running = metrics.RunningMetrics(t, ref.p, AXES[run.vehicle], run.trajectory.step_target,
+                                     n, peaks)
+    diverged_step = np.full(n, -1)
+    log = None
+    if keep_log:
+        dim, n_u = vehicle._p.shape[0], vehicle._u.shape[0]
+        log = dict(p=np.empty((steps, n, dim)), u=np.empty((steps, n, n_u)),
+                   u_cmd=np.empty((steps, n, n_u)))
+        log.update({"theta": np.empty((steps, n)), "omega": np.empty((steps, n))}
+                   if run.vehicle == "2d" else {"quaternion": np.empty((steps, n, 4))})
+    for start in range(0, steps, SLICE):
+        with np.errstate(all="ignore"):          # diverged copies may produce NaN
+            for k in range(start, min(start + SLICE, steps)):
+                if d is not None:
+                    vehicle.d = d[k]
+                running.sample(k, vehicle._p, vehicle.peak_signals())
+                if keep_log:
+                    log["p"][k] = vehicle.p
+                    if run.vehicle == "2d":
+                        log["theta"][k], log["omega"][k] = vehicle.theta, vehicle.omega
+                    else:
+                        log["quaternion"][k] = vehicle.q
+                u_cmd = control(vehicle, ref, k)
+                vehicle.dynamics(u_cmd)
+                running.forces(vehicle._u, u_cmd.T)
+                if keep_log:
+                    log["u"][k], log["u_cmd"][k] = vehicle.u, u_cmd
+                ok = vehicle.flip_free()             # cheap: flipped or not finite
+                if not ok.all():
+                    diverged_step[~ok & (diverged_step < 0)] = k + 1
+        yield                                     # errstate is per thread: not across a yield
+    with np.errstate(all="ignore"):
+        late = vehicle.diverged() & (diverged_step < 0)    # anything the cheap test missed
+    diverged_step[late] = steps
+    out.update(metrics=running.results(finished=diverged_step < 0),
+               diverged_step=diverged_step, log=log)
+
+
+def run_chunks(tasks, workers=None):
+    """Run generators ``tasks`` to exhaustion on ``workers`` threads (default :data:`WORKERS`).
+
+    A worker takes a task from the queue, advances it to its next ``yield`` and puts it
+    back; each task is advanced by one thread at a time, in its own order, so the results do
+    not depend on the number of workers.
+    """
+    workers = min(WORKERS if workers is None else int(workers), len(tasks))
+    if workers <= 1:
+        for task in tasks:
+            for _ in task:
+                pass
+        return
+    todo, errors = queue.SimpleQueue(), []
+    for task in tasks:
+        todo.put(task)
+    remaining = [len(tasks)]
+    lock = threading.Lock()
+
+    def work():
+        while True:
+            with lock:
+                if remaining[0] == 0 or errors:
+                    return
+            try:
+                task = todo.get(timeout=0.05)
+            except queue.Empty:
+                continue
+            try:
+                next(task)
+                todo.put(task)
+            except StopIteration:
+                with lock:
+                    remaining[0] -= 1
+            except BaseException as exc:     # noqa: BLE001 -- re-raised in the caller
+                errors.append(exc)
+                return
+
+    threads = [threading.Thread(target=work, daemon=True) for _ in range(workers)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    if errors:
+        raise errors[0]
+
+
+def simulate_batch(run, n, seed=None, noise=None, gains=None, batch=None, keep_log=False,
+                   workers=None):
     """Simulate ``n`` copies of ``run`` together (the batch counterpart of ``execute``).
 
     Parameters
@@ -102,46 +310,52 @@ def simulate_batch(run, n, seed=None, noise=None, gains=None, batch=None):
     n : int
         Number of copies (seeds, gain-grid cells, ...).
     seed : int or None
-        Seed of the batch's noise generator.
+        Seed of the batch's noise streams.
     noise : callable ``step -> (velocity draws, rate draws)`` or None
-        Injected noise (used by the agreement test).
+        Injected noise, (N, k) arrays (used by the agreement tests).
     gains : dict of name -> (N,) array, optional
         Per-copy gains (gain sweeps).
     batch : a batch from :func:`make_batch`, optional (instead of the four above)
+    keep_log : bool
+        Keep every sample (memory N x steps); the metrics never need them.
+    workers : int, optional
+        Threads stepping the chunks (default :data:`WORKERS`); the numbers do not depend on it.
 
     Returns
     -------
     BatchLog
     """
     from .experiments import DISTURBANCES
-    from .simulation import CONTROLLERS, sample_reference
+    from .simulation import sample_reference
     batch = batch or make_batch(run, n, seed, noise, gains)
-    n = batch.n
     steps = int(run.total_time / batch.dt + 1)
     t = np.arange(steps) * batch.dt
     ref, d = sample_reference(run.trajectory, DISTURBANCES[run.disturbance], t)
     if isinstance(batch, ScalarLoop):
-        return BatchLog(t, ref, *_loop(run, batch, steps))
-    control = CONTROLLERS[run.vehicle, run.controller]   # the scalar dispatch serves both
-    dim, n_u = (2, 2) if run.vehicle == "2d" else (3, 4)
-    p, u, u_cmd = np.empty((steps, n, dim)), np.empty((steps, n, n_u)), np.empty((steps, n, n_u))
-    diverged_step = np.full(n, -1)
-    with np.errstate(all="ignore"):                 # diverged copies may produce NaN
-        for k in range(steps):
-            p[k] = batch.p
-            if d is not None:
-                batch.d = np.broadcast_to(d[k], (n, 3))
-            u_cmd[k] = control(batch, ref, k)
-            batch.dynamics(u_cmd[k])
-            u[k] = batch.u
-            newly = batch.diverged() & (diverged_step < 0)
-            diverged_step[newly] = k + 1
-    return BatchLog(t, ref, p, u, u_cmd, diverged_step)
+        diverged_step, per_copy, log = _loop(run, batch, steps, keep_log)
+        return BatchLog(t, ref, diverged_step, per_copy, **log)
+    outs = [{} for _ in batch.vehicles]
+    run_chunks([_chunk_steps(run, vehicle, ref, d, t, keep_log, out)
+                for vehicle, out in zip(batch.vehicles, outs)], workers)
+    per_copy = [m for out in outs for m in out["metrics"]]
+    diverged_step = np.concatenate([out["diverged_step"] for out in outs])
+    if not keep_log:
+        return BatchLog(t, ref, diverged_step, per_copy)
+    joined = {name: np.concatenate([out["log"][name] for out in outs], axis=1)
+              for name in outs[0]["log"]}
+    attitude = {name: joined.pop(name) for name in ("theta", "omega", "quaternion")
+                if name in joined}
+    return BatchLog(t, ref, diverged_step, per_copy, attitude=attitude, **joined)
 
 
 def batch_metrics(run, blog):
-    """Per-copy metric dictionaries (``None`` for a copy that diverged)."""
-    from .. import metrics
+    """Per-copy metric dictionaries (``None`` for a copy that diverged), computed as it ran."""
+    return blog.metrics
+
+
+def logged_metrics(run, blog):
+    """The same metrics computed afterwards from the samples of a ``keep_log=True`` run
+    (today's computation, :func:`~aerial_mobility.metrics.run_metrics` per copy)."""
     from .experiments import AXES
     axes = AXES[run.vehicle]
     out = []
@@ -149,6 +363,8 @@ def batch_metrics(run, blog):
         if blog.diverged_step[i] >= 0:
             out.append(None)
             continue
+        attitude = {name: x[:, i] for name, x in (blog.attitude or {}).items()}
         out.append(metrics.run_metrics(blog.t, blog.p[:, i], blog.ref.p, blog.u[:, i], axes,
-                                       run.trajectory.step_target, blog.u_cmd[:, i]))
+                                       run.trajectory.step_target, blog.u_cmd[:, i],
+                                       **attitude))
     return out

@@ -137,7 +137,8 @@ def make_robot(run, seed, noise=True):
 def null_metrics(axes):
     nothing = {name: None for name in axes}
     return {"rise_time": dict(nothing), "overshoot_pct": dict(nothing),
-            "rmse": {**nothing, "combined": None}, "energy": None, "saturation": None}
+            "rmse": {**nothing, "combined": None}, "energy": None, "saturation": None,
+            "peak_attitude": None}
 
 
 def execute(run, seed=DEFAULT_SEED, noise=True):
@@ -149,7 +150,7 @@ def execute(run, seed=DEFAULT_SEED, noise=True):
     if log.diverged:
         return Result(run, log, null_metrics(axes))
     m = metrics.run_metrics(log.t, log.p, log.ref.p, log.u, axes,
-                            run.trajectory.step_target, log.u_cmd)
+                            run.trajectory.step_target, log.u_cmd, **metrics.attitude_signals(log))
     return Result(run, log, m)
 
 

@@ -4,7 +4,13 @@ as aligned text for the terminal and as Markdown for the report.
 A row shows a metric as a number, as ``mean ± std`` over seeds, or as '—' where it
 does not apply (an axis without a step) or the run diverged.
 """
+import math
+
 from .experiments import AXES, param_text
+
+# the peak attitude (A-3's Q weights; how far the 3D vehicle tilts): key, header, scale
+PEAKS = {"2d": (("theta", "peak |theta| (rad)", 1.0), ("omega", "peak |omega| (rad/s)", 1.0)),
+         "3d": (("tilt", "peak tilt (deg)", 180.0 / math.pi),)}
 
 
 def _cell(mean, std=None, fmt="{:.3g}", scale=1.0):
@@ -30,6 +36,7 @@ def table(summaries, vehicle):
     header = (["variant"] + differing + [f"rise {a} (s)" for a in axes]
               + [f"overshoot {a} (%)" for a in axes] + [f"RMSE {a} (m)" for a in axes]
               + ["RMSE (m)", "energy (N^2)", "saturated (%)"]
+              + [label for _, label, _ in PEAKS[vehicle]]
               + (["seeds (diverged)"] if seeds else []))
     rows = []
     for s in summaries:
@@ -45,6 +52,8 @@ def table(summaries, vehicle):
         row += [_cell(get(m, "rmse", "combined"), get(sd, "rmse", "combined"), "{:.4f}"),
                 _cell(m.get("energy"), sd.get("energy"), "{:.4g}"),
                 _cell(m.get("saturation"), sd.get("saturation"), "{:.1f}", 100.0)]
+        row += [_cell(get(m, "peak_attitude", key), get(sd, "peak_attitude", key), "{:.3g}", scale)
+                for key, _, scale in PEAKS[vehicle]]
         if seeds:
             row.append(f"{s.n_seeds} ({s.n_diverged})")
         rows.append(row)

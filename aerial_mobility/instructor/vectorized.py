@@ -1,80 +1,119 @@
 """Vectorised vehicles: N independent copies stepped together in numpy.
 
 The student-facing scalar classes stay the readable reference; this module is
-the fast path for statistics (several seeds, gain sweeps). Every state has a
-leading batch axis, every gain is an array of shape ``(N,)``, and the rotation
-math is the same :mod:`~aerial_mobility.math_utils` functions the scalar
-vehicles use. ``tests/test_batch.py`` checks that a batch run equals N scalar
-runs to 1e-10 for every controller, which keeps the two from drifting apart.
+the fast path for statistics (several seeds, gain sweeps). ``tests/instructor/test_batch.py``
+checks that a batch run equals N scalar runs to 1e-10 for every controller, which keeps the
+two from drifting apart.
 
-Noise: a batch draws ``(N, k)`` normals per step from its own generator, so its
-noise is not the scalar seeds' noise (statistically the same); pass
-``noise=`` to inject a given sequence instead.
+Layout (chosen for speed; issue 14): every state is kept *component-major*, one contiguous
+row of N numbers per component -- ``_p`` is ``(3, N)``, ``_q`` ``(4, N)``, ``_R`` ``(3, 3, N)``
+-- so a step works on whole contiguous rows, never splits or re-stacks arrays, and writes the
+small products (the rotor matrix, the quaternion product, ``R(q)``, the attitude error) out
+component by component instead of calling ``@`` or ``einsum`` (no BLAS in the step: it would
+spread two tiny products over every core). The public attributes keep the scalar classes'
+shapes: ``p`` is ``(N, 3)`` (a transposed view), ``R`` ``(N, 3, 3)``, ``u`` ``(N, 4)``.
+
+Gains shared by every copy are kept as Python floats, per-copy gains as ``(N,)`` arrays; the
+same expressions serve both.
+
+Noise: a batch draws its ``(k, N)`` normals per step from its own generator (seeded with an
+int or a ``numpy.random.SeedSequence``), so its noise is not the scalar seeds' noise
+(statistically the same); pass ``noise=`` to inject a given sequence instead.
 
 This module is the instructor's fast path and is left out of the student
 release (it contains every control law); there :mod:`aerial_mobility.course.batch`
 falls back to looping over the student's own scalar vehicles.
 """
+import math
+
 import numpy as np
 
-from ..math_utils import R_to_euler_rpy, cross, quat_integrate, quat_to_R
+from ..math_utils import R_to_euler_rpy
 from ..quadrotor import Quadrotor
 from ..quadrotor_2d import Quadrotor_2D
 
 GAINS = ("K_P", "K_D", "K_Ptau", "K_Dtau")
 
 
-def _col(x):
-    """(N,) -> (N, 1), to scale rows of an (N, k) array."""
-    return x[:, None]
+class _Mixer:
+    """``y = M x`` for a small constant matrix ``M`` and rows ``x[j]`` of N numbers, written out.
 
-
-def _dot(a, b):
-    """Row-wise dot product of (N, k) arrays."""
-    return np.einsum("ni,ni->n", a, b)
-
-
-def _norm(a):
-    """Row-wise Euclidean norm of an (N, k) array."""
-    return np.sqrt(_dot(a, a))
-
-
-def _desired_attitude(z_d, yaw):
-    """``R_d = R_AE R_EB`` of the cascaded law (``Quadrotor.cascaded_control``), for a batch.
-
-    ``R_AE = rot_z(yaw)``; ``R_EB`` is the rotation about ``n = e3 x z_d^E`` by
-    ``rho = asin|n|`` with ``z_d^E = R_AE^T z_d`` (the tilt seen in the yawed frame). With
-    ``sin(rho) K = hat(n)`` and ``(1 - cos rho) K^2 = hat(n)^2 / (1 + cos rho)``
-    Rodrigues' formula becomes ``I + hat(n) + hat(n)^2 / (1 + c)``,
-    ``c = cos(asin|n|) = sqrt(1 - |n|^2)``; it is the identity when ``|n| = 0``
-    (no division by zero). Returns ``R_d`` (N, 3, 3).
+    The rotor matrices have one magnitude per row (``B``) or per column (``B^-1``):
+    ``|M_ij| = r_i c_j``. Then ``y_i = r_i sum_j sign(M_ij) (c_j x_j)``: one scaling per input
+    and per output, only additions and subtractions in between (scalings by 1 are skipped).
+    Any other matrix is summed term by term.
     """
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    # z_d in the yawed frame E: z_d^E = R_AE^T z_d (the tilt is computed there)
-    zx = cy * z_d[:, 0] + sy * z_d[:, 1]
-    zy = -sy * z_d[:, 0] + cy * z_d[:, 1]
-    c = np.sqrt(np.maximum(0.0, 1.0 - (zx * zx + zy * zy)))
-    h = 1.0 / (1.0 + c)
-    # rows of R_EB
-    r0 = (1.0 - h * zx * zx, -h * zx * zy, zx)
-    r1 = (-h * zx * zy, 1.0 - h * zy * zy, zy)
-    R_d = np.empty((len(zx), 3, 3))
-    for j in range(3):                        # R_AE = rot_z(yaw) mixes the first two rows
-        R_d[:, 0, j] = cy * r0[j] - sy * r1[j]
-        R_d[:, 1, j] = sy * r0[j] + cy * r1[j]
-    R_d[:, 2, 0], R_d[:, 2, 1], R_d[:, 2, 2] = -zx, -zy, c      # R_AE leaves row 2 alone
-    return R_d
+
+    def __init__(self, M):
+        M = np.asarray(M, dtype=float)
+        A = np.abs(M)
+        r = A.max(axis=1)
+        c = np.divide(A, r[:, None], out=np.zeros_like(A), where=r[:, None] > 0).max(axis=0)
+        if np.allclose(A, np.outer(r, c), rtol=1e-12, atol=0):
+            self.rows = [[(j, math.copysign(1.0, M[i, j])) for j in range(M.shape[1])
+                          if M[i, j] != 0] for i in range(M.shape[0])]
+            self.scale_in, self.scale_out = c.tolist(), r.tolist()
+        else:
+            self.rows = [[(j, float(M[i, j])) for j in range(M.shape[1]) if M[i, j] != 0]
+                         for i in range(M.shape[0])]
+            self.scale_in = self.scale_out = None
+
+    def __call__(self, x, out):
+        """Write ``M x`` into ``out`` (k, N); ``x`` is a sequence of rows."""
+        if self.scale_in is not None:
+            x = [row if s == 1.0 else s * row for row, s in zip(x, self.scale_in)]
+        for i, terms in enumerate(self.rows):
+            y = out[i]
+            if not terms:
+                y[...] = 0.0
+                continue
+            (j, s), rest = terms[0], terms[1:]
+            if self.scale_in is None:
+                np.multiply(x[j], s, out=y)
+                for j, s in rest:
+                    y += s * x[j]
+            else:
+                np.copyto(y, x[j]) if s > 0 else np.negative(x[j], out=y)
+                for j, s in rest:
+                    (np.add if s > 0 else np.subtract)(y, x[j], out=y)
+                if self.scale_out[i] != 1.0:
+                    y *= self.scale_out[i]
+        return out
 
 
-def _attitude_error(R_d, R):
-    """``vee(R_e - R_e^T)`` with ``R_e = R_d^T R``, from the six off-diagonal entries only.
+_sum = np.add.reduce          # sum over the components (axis 0), without ndarray.sum's wrapper
 
-    ``R_e[i, j]`` is column i of ``R_d`` dotted with column j of ``R``.
-    """
-    def entry(i, j):
-        return np.einsum("nk,nk->n", R_d[:, :, i], R[:, :, j])
-    return np.column_stack([entry(2, 1) - entry(1, 2), entry(0, 2) - entry(2, 0),
-                            entry(1, 0) - entry(0, 1)])
+
+def _pairs(w):
+    """``[wy wz, wz wx, wx wy]`` of rows ``w`` (3, N): the products in Euler's equation."""
+    out = np.empty_like(w)
+    np.multiply(w[1], w[2], out=out[0])
+    np.multiply(w[2], w[0], out=out[1])
+    np.multiply(w[0], w[1], out=out[2])
+    return out
+
+
+def _cross(a, b):
+    """``a x b`` of rows (3, N), written out."""
+    out = np.empty_like(a)
+    for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+        np.multiply(a[j], b[k], out=out[i])
+        out[i] -= a[k] * b[j]
+    return out
+
+
+def _gain(value, n, name):
+    """A gain as a float (shared by every copy) or an (N,) array; checked like the scalar ones."""
+    value = np.broadcast_to(np.asarray(value, dtype=float), (n,))
+    if not np.all(np.isfinite(value)) or np.any(value < 0):
+        raise ValueError(f"{name} must be finite and non-negative")
+    return float(value[0]) if n and np.all(value == value[0]) else value.copy()
+
+
+def _column(x, k):
+    """A reference (k,) -- the same for every copy -- or (N, k) as rows: (k, 1) or (k, N)."""
+    x = np.asarray(x, dtype=float)
+    return x.reshape(k, 1) if x.ndim == 1 else x.T
 
 
 class _Batch:
@@ -82,6 +121,7 @@ class _Batch:
 
     SCALAR = None
     EXTRA_GAINS = ()
+    N_NOISE = (0, 0)             # normals per copy and step: velocity, angular velocity
 
     def __init__(self, n, seed=None, noise=None):
         proto = self.SCALAR()
@@ -90,96 +130,135 @@ class _Batch:
                      "arm"):
             setattr(self, name, getattr(proto, name))
         for name in GAINS + self.EXTRA_GAINS:
-            setattr(self, name, np.full(self.n, float(getattr(proto, name))))
+            setattr(self, name, float(getattr(proto, name)))
         self.rng = np.random.default_rng(seed)
         self.noise = noise          # None, or callable(step) -> (velocity draws, rate draws)
         self._proto = proto
-        self._B_T = np.ascontiguousarray(self.B.T)            # u @ B^T = (B u) per row
-        self._B_inv_T = np.ascontiguousarray(self.B_inv.T)
+        self._mix = _Mixer(self.B)              # [T, tau] = B u
+        self._unmix = _Mixer(self.B_inv)        # u = B^-1 [T, tau]
+        self._draw = np.empty((sum(self.N_NOISE), self.n))
 
     def set_gains(self, **gains):
         """Set gains, each a scalar or an array of shape (N,); checked like the scalar ones."""
         for name, value in gains.items():
-            value = np.broadcast_to(np.asarray(value, dtype=float), (self.n,)).copy()
-            if not np.all(np.isfinite(value)) or np.any(value < 0):
-                raise ValueError(f"{name} must be finite and non-negative")
-            setattr(self, name, value)
+            setattr(self, name, _gain(value, self.n, name))
 
-    def _draws(self, k_v, k_w):
+    def _draws(self):
+        """This step's normals, (k_v + k_w, N): the velocity's rows first, then the rates'."""
         if self.noise is not None:
-            return self.noise(self.step)
-        return (self.rng.standard_normal((self.n, k_v)), self.rng.standard_normal((self.n, k_w)))
+            v, w = self.noise(self.step)
+            k = self.N_NOISE[0]
+            self._draw[:k], self._draw[k:] = np.asarray(v).T, np.asarray(w).T
+        else:
+            self.rng.standard_normal(out=self._draw)
+        return self._draw
+
+    def _clip(self, u):
+        """The rotor forces clipped to the limits, into ``self._u`` (k, N)."""
+        return np.clip(np.asarray(u).T, self.umin, self.umax, out=self._u)
+
+    # the state in the scalar classes' shapes: (N, k) views of the (k, N) rows
+    p = property(lambda self: self._p.T, lambda self, x: self._p.__setitem__(..., np.asarray(x).T))
+    v = property(lambda self: self._v.T, lambda self, x: self._v.__setitem__(..., np.asarray(x).T))
+    a = property(lambda self: self._a.T)
+    u = property(lambda self: self._u.T)
 
 
 class Quadrotor2DBatch(_Batch):
     """N planar quadrotors: ``p, v (N, 2)``, ``theta, omega (N,)``, ``u (N, 2)``."""
 
     SCALAR = Quadrotor_2D
+    N_NOISE = (2, 1)
 
     def __init__(self, n, seed=None, noise=None):
         super().__init__(n, seed, noise)
-        self._K = np.broadcast_to(self._proto.K_lqr, (self.n, 2, 6)).copy()
+        self._K = self._proto.K_lqr.reshape(2, 6, 1).copy()     # (2, 6, 1) or (2, 6, N)
+        self._wrench = np.empty((2, self.n))
+        self._x = np.empty((6, self.n))
         self.reset()
 
     def reset(self):
         n = self.n
-        self.p, self.v, self.a = np.zeros((n, 2)), np.zeros((n, 2)), np.zeros((n, 2))
+        self._p, self._v, self._a = np.zeros((2, n)), np.zeros((2, n)), np.zeros((2, n))
         self.theta, self.omega = np.zeros(n), np.zeros(n)
-        self.u = np.full((n, 2), self.m * self.g / 2)
+        self._u = np.full((2, n), self.m * self.g / 2)
         self.t, self.step = 0.0, 0
 
     def set_lqr(self, Q_list, R_list):
         """One (Q, R) per copy (or one for all); each gain from the scalar vehicle's check."""
         Q_list = [Q_list] * self.n if np.ndim(Q_list[0]) == 0 or np.ndim(Q_list) == 2 else Q_list
         R_list = [R_list] * self.n if np.ndim(R_list[0]) == 0 or np.ndim(R_list) == 2 else R_list
-        cache = {}
-        for i, (Q, R) in enumerate(zip(Q_list, R_list)):
+        cache, gains = {}, []
+        for Q, R in zip(Q_list, R_list):
             key = (np.asarray(Q, float).tobytes(), np.asarray(R, float).tobytes())
             if key not in cache:
                 robot = Quadrotor_2D()
                 robot.Q_lqr, robot.R_lqr = Q, R
                 cache[key] = robot.K_lqr
-            self._K[i] = cache[key]
+            gains.append(cache[key])
+        K = np.stack(gains, axis=-1)                          # (2, 6, N)
+        self._K = K[:, :, :1].copy() if len(cache) == 1 else K
 
     def dynamics(self, u):
-        self.u = np.minimum(np.maximum(u, self.umin), self.umax)
-        wrench = self.u @ self._B_T
-        T, tau = wrench[:, 0], wrench[:, 1]
-        vdot = np.column_stack([-np.sin(self.theta), np.cos(self.theta)]) * _col(T / self.m)
-        vdot[:, 1] -= self.g
-        omegadot = tau / self.J
-        n_v, n_w = self._draws(2, 1)
-        self.p = self.p + self.dt * self.v
-        self.v = self.v + self.dt * vdot + self.dt * self.sigma_t * n_v
-        self.theta = self.theta + self.dt * self.omega
-        self.omega = self.omega + self.dt * omegadot + self.dt * self.sigma_r * n_w[:, 0]
-        self.a = vdot
-        self.t += self.dt
+        u = self._clip(u)
+        T, tau = self._mix(u, self._wrench)                   # [T, tau] = B u
+        theta = self.theta
+        Tm = T * (1.0 / self.m)
+        vdot = self._a                                        # v' = [0, -g] + (T/m) [-sin, cos]
+        np.multiply(np.sin(theta), Tm, out=vdot[0])
+        np.negative(vdot[0], out=vdot[0])
+        np.multiply(np.cos(theta), Tm, out=vdot[1])
+        vdot[1] -= self.g
+        omegadot = tau * (1.0 / self.J)
+        draw = self._draws()
+        dt = self.dt
+        self._p += dt * self._v
+        self._v += dt * vdot
+        if self.sigma_t:
+            self._v += (dt * self.sigma_t) * draw[:2]
+        self.theta = theta + dt * self.omega
+        self.omega = self.omega + dt * omegadot
+        if self.sigma_r:
+            self.omega += (dt * self.sigma_r) * draw[2]
+        self.t += dt
         self.step += 1
 
+    def _rotors(self, T, tau):
+        """``u = B^-1 [T, tau]`` as an (N, 2) view."""
+        return self._unmix((T, tau), np.empty((2, self.n))).T
+
     def cascaded_control(self, p_d, v_d, a_d, omega_d=0.0, tau_d=0.0):
-        f_d = (np.array([0.0, self.g]) + a_d
-               - _col(self.K_P) * (self.p - p_d) - _col(self.K_D) * (self.v - v_d))
-        T = self.m * (-np.sin(self.theta) * f_d[:, 0] + np.cos(self.theta) * f_d[:, 1])
-        theta_d = -np.arctan2(f_d[:, 0], f_d[:, 1])
+        f_d = (_column(a_d, 2) + np.array([[0.0], [self.g]])
+               - self.K_P * (self._p - _column(p_d, 2)) - self.K_D * (self._v - _column(v_d, 2)))
+        s, c = np.sin(self.theta), np.cos(self.theta)
+        T = self.m * (c * f_d[1] - s * f_d[0])
+        theta_d = -np.arctan2(f_d[0], f_d[1])
         tau = self.J * (-self.K_Ptau * (self.theta - theta_d)
                         - self.K_Dtau * (self.omega - omega_d) + tau_d)
-        return np.column_stack([T, tau]) @ self._B_inv_T
+        return self._rotors(T, tau)
 
     def linear_control(self, p_d):
-        x = np.column_stack([self.p, self.v, self.theta, self.omega])
-        x_d = np.zeros_like(x)
-        x_d[:, :2] = p_d
-        U = -np.einsum("nij,nj->ni", self._K, x - x_d)
-        T = self.m * (U[:, 0] + self.g)
-        tau = self.J * U[:, 1]
-        return np.column_stack([T, tau]) @ self._B_inv_T
+        x = self._x                                           # x - x_d = [p - p_d, v, theta, omega]
+        np.subtract(self._p, _column(p_d, 2), out=x[:2])
+        x[2:4], x[4], x[5] = self._v, self.theta, self.omega
+        U = np.add.reduce(self._K * x, axis=1)                         # K (x - x_d); input = -that
+        T = self.m * (self.g - U[0])
+        tau = -self.J * U[1]
+        return self._rotors(T, tau)
+
+    def flip_free(self):
+        """(N,) mask of copies neither flipped (|theta| > pi/2) nor non-finite in theta (cheap)."""
+        return np.abs(self.theta) <= np.pi / 2
 
     def diverged(self):
         """(N,) mask: non-finite state or |theta| > pi/2."""
-        finite = (np.isfinite(self.p).all(1) & np.isfinite(self.v).all(1)
+        finite = (np.isfinite(self._p).all(0) & np.isfinite(self._v).all(0)
                   & np.isfinite(self.theta) & np.isfinite(self.omega))
         return ~finite | (np.abs(self.theta) > np.pi / 2)
+
+    def peak_signals(self):
+        """What the peak-attitude metric takes the maximum of: |theta| (rad), |omega| (rad/s)."""
+        return {"theta": np.abs(self.theta), "omega": np.abs(self.omega)}
 
 
 class QuadrotorBatch(_Batch):
@@ -187,26 +266,54 @@ class QuadrotorBatch(_Batch):
 
     SCALAR = Quadrotor
     EXTRA_GAINS = ("K_I",)
+    N_NOISE = (3, 3)
 
     def __init__(self, n, seed=None, noise=None, adaptive="integral"):
         super().__init__(n, seed, noise)
         self.J_diag = np.diag(self.J).copy()
-        self.J_inv_diag = np.diag(self._proto.J_inv).copy()
+        self._J_col = self.J_diag.reshape(3, 1)
+        Jx, Jy, Jz = self.J_diag.tolist()
+        # w x (J w) = gyro * [wy wz, wz wx, wx wy] (Euler's equation; (J w) x w is minus that)
+        self._gyro = np.array([[Jz - Jy], [Jx - Jz], [Jy - Jx]])
+        self._J_inv_col = np.diag(self._proto.J_inv).reshape(3, 1).copy()
         self.gravity = np.array([0.0, 0.0, -self.g])
         self.adaptive = adaptive
+        self._wrench = np.empty((4, self.n))
+        self._tilt = np.empty((3, 3, self.n))                 # columns of R_EB (see cascaded)
         self.set_l1(self._proto.A_s, self._proto.lpf_alpha)
         self.reset()
 
     def reset(self):
         n = self.n
-        self.p, self.v, self.a = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
-        self.q = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
-        self.R = np.tile(np.eye(3), (n, 1, 1))
-        self.omega = np.zeros((n, 3))
-        self.u = np.full((n, 4), self.m * self.g / 4)
-        self.d, self.d_hat = np.zeros((n, 3)), np.zeros((n, 3))
-        self.int_e_p, self.v_hat = np.zeros((n, 3)), np.zeros((n, 3))
+        self._p, self._v, self._a = np.zeros((3, n)), np.zeros((3, n)), np.zeros((3, n))
+        self._q = np.zeros((4, n))
+        self._q[0] = 1.0
+        self._R = np.zeros((3, 3, n))
+        for i in range(3):
+            self._R[i, i] = 1.0
+        self._omega = np.zeros((3, n))
+        self._u = np.full((4, n), self.m * self.g / 4)
+        self._d = None                                        # None, or (3, 1) / (3, N)
+        self._d_hat, self._int_e_p, self._v_hat = np.zeros((3, n)), np.zeros((3, n)), np.zeros((3, n))
         self.t, self.step = 0.0, 0
+
+    q = property(lambda self: self._q.T, lambda self, x: self._q.__setitem__(..., np.asarray(x).T))
+    omega = property(lambda self: self._omega.T,
+                     lambda self, x: self._omega.__setitem__(..., np.asarray(x).T))
+    R = property(lambda self: np.moveaxis(self._R, -1, 0))
+    d_hat = property(lambda self: self._d_hat.T)
+    int_e_p = property(lambda self: self._int_e_p.T)
+    v_hat = property(lambda self: self._v_hat.T)
+
+    @property
+    def d(self):
+        """The disturbance acceleration (N, 3) (m/s^2); set it as (3,) or (N, 3)."""
+        return np.broadcast_to(0.0 if self._d is None else self._d.T, (self.n, 3))
+
+    @d.setter
+    def d(self, value):
+        value = np.asarray(value, dtype=float)
+        self._d = None if not value.any() else _column(value, 3)
 
     @property
     def euler_rpy(self):
@@ -219,55 +326,160 @@ class QuadrotorBatch(_Batch):
         check = Quadrotor()
         for a, alpha in set(zip(A_s.tolist(), lpf_alpha.tolist())):
             check.A_s, check.lpf_alpha = a, alpha
-        self.A_s, self.lpf_alpha = A_s, lpf_alpha
         e = np.exp(A_s * self.dt)
-        self._l1_gain = -A_s * e / (e - 1.0)
+        gain = -A_s * e / (e - 1.0)
+        shared = self.n and np.all(A_s == A_s[0]) and np.all(lpf_alpha == lpf_alpha[0])
+        self.A_s, self.lpf_alpha, self._l1_gain = ((float(A_s[0]), float(lpf_alpha[0]),
+                                                    float(gain[0])) if shared
+                                                   else (A_s, lpf_alpha, gain))
 
     def dynamics(self, u):
-        self.u = np.minimum(np.maximum(u, self.umin), self.umax)
-        wrench = self.u @ self._B_T
-        T, tau = wrench[:, 0], wrench[:, 1:]
-        vdot = self.gravity + _col(T / self.m) * self.R[:, :, 2] + self.d
-        omegadot = self.J_inv_diag * (tau - cross(self.omega, self.J_diag * self.omega))
-        n_v, n_w = self._draws(3, 3)
-        self.p = self.p + self.dt * self.v
-        self.v = self.v + self.dt * vdot + self.dt * self.sigma_t * n_v
-        self.q = quat_integrate(self.q, self.omega, self.dt)
-        self.R = quat_to_R(self.q)
-        self.omega = self.omega + self.dt * omegadot + self.dt * self.sigma_r * n_w
-        self.a = vdot
-        self.t += self.dt
+        u = self._clip(u)
+        wrench = self._mix(u, self._wrench)                   # [T, tau] = B u
+        T, tau = wrench[0], wrench[1:]
+        R, w, dt = self._R, self._omega, self.dt
+        vdot = self._a                                        # v' = [0, 0, -g] + (T/m) R e3 + d
+        np.multiply(R[:, 2], T * (1.0 / self.m), out=vdot)
+        vdot[2] -= self.g
+        if self._d is not None:
+            vdot += self._d
+        # omega' = J^-1 (tau - omega x J omega)
+        omegadot = (tau - self._gyro * _pairs(w)) * self._J_inv_col
+        draw = self._draws()
+        self._p += dt * self._v
+        self._v += dt * vdot
+        if self.sigma_t:
+            self._v += (dt * self.sigma_t) * draw[:3]
+        self._integrate_attitude(dt)
+        w += dt * omegadot
+        if self.sigma_r:
+            w += (dt * self.sigma_r) * draw[3:]
+        self.t += dt
         self.step += 1
 
+    def _integrate_attitude(self, dt):
+        """``q = q (x) exp([0, omega dt / 2])`` (body rate: right multiplication), then R(q)."""
+        q, R = self._q, self._R
+        h = (0.5 * dt) * self._omega
+        angle = np.sqrt(_sum(h * h))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            sinc = np.sin(angle) / angle                      # exp([0, h]) = [cos|h|, sinc h]
+        small = angle <= 1e-8
+        if small.any():
+            sinc[small] = 1.0 - angle[small] ** 2 / 6.0       # Taylor near 0: no 0 / 0
+        e = sinc * h
+        qv = q[1:]
+        new = q * np.cos(angle)                               # [w c, v c]
+        new[0] -= _sum(qv * e)                        # - v . e
+        new[1:] += q[0] * e                                   # + w e
+        new[1:] += _cross(qv, e)                               # + v x e
+        new *= 1.0 / np.sqrt(_sum(new * new))         # remove round-off drift
+        self._q = q = new
+        # R(q), products written out with the doubled vector part t = 2 [x, y, z]
+        w, x, y, z = q
+        t = 2.0 * q[1:]
+        wt = w * t                                            # 2wx, 2wy, 2wz
+        vt = q[1:] * t                                        # 2xx, 2yy, 2zz
+        xy, xz, yz = x * t[1], x * t[2], y * t[2]             # 2xy, 2xz, 2yz
+        np.add(vt[1], vt[2], out=R[0, 0])
+        np.add(vt[0], vt[2], out=R[1, 1])
+        np.add(vt[0], vt[1], out=R[2, 2])
+        for i in range(3):
+            np.subtract(1.0, R[i, i], out=R[i, i])
+        np.subtract(xy, wt[2], out=R[0, 1])
+        np.add(xy, wt[2], out=R[1, 0])
+        np.add(xz, wt[1], out=R[0, 2])
+        np.subtract(xz, wt[1], out=R[2, 0])
+        np.subtract(yz, wt[0], out=R[1, 2])
+        np.add(yz, wt[0], out=R[2, 1])
+
     def cascaded_control(self, p_d, v_d, a_d, yaw_d):
-        f_d = (-self.gravity + a_d
-               - _col(self.K_P) * (self.p - p_d) - _col(self.K_D) * (self.v - v_d))
-        T = self.m * _dot(self.R[:, :, 2], f_d)
-        z_d = f_d / _col(_norm(f_d))
-        R_d = _desired_attitude(z_d, np.broadcast_to(yaw_d, (self.n,)))
-        alpha = (-_col(self.K_Ptau) * _attitude_error(R_d, self.R)
-                 - _col(self.K_Dtau) * self.omega)
-        tau = self.J_diag * alpha - cross(self.J_diag * self.omega, self.omega)
-        return np.column_stack([T, tau]) @ self._B_inv_T
+        return self._cascaded(_column(p_d, 3), _column(v_d, 3), _column(a_d, 3), yaw_d)
+
+    def _cascaded(self, p_d, v_d, a_d, yaw_d):
+        """The cascaded law with the references as columns (3, 1) or rows (3, N)."""
+        R = self._R
+        # desired acceleration f_d = [0, 0, g] + a_d - K_P e_p - K_D e_v
+        f_d = (a_d - self.gravity.reshape(3, 1)
+               - self.K_P * (self._p - p_d) - self.K_D * (self._v - v_d))
+        T = self.m * _sum(R[:, 2] * f_d)              # thrust on body z: m (R e3) . f_d
+        z_d = f_d * (1.0 / np.sqrt(_sum(f_d * f_d)))  # desired thrust axis
+        alpha = self._attitude_error(z_d, yaw_d)
+        alpha *= -self.K_Ptau                                 # -K_Ptau vee(R_e - R_e^T)
+        alpha -= self.K_Dtau * self._omega                    #  - K_Dtau omega
+        w = self._omega
+        tau = self._J_col * alpha + self._gyro * _pairs(w)  # J a - (J w) x w
+        return self._unmix((T, tau[0], tau[1], tau[2]), np.empty((4, self.n))).T
+
+    def _attitude_error(self, z_d, yaw_d):
+        """``vee(R_e - R_e^T)`` with ``R_e = R_d^T R``, ``R_d = R_AE R_EB`` (SPEC section 3).
+
+        ``R_AE = rot_z(yaw_d)``; ``R_EB`` is the rotation about ``n = e3 x z_d^E`` by
+        ``rho = asin|n|`` with ``z_d^E = R_AE^T z_d`` (the tilt seen in the yawed frame). With
+        ``sin(rho) K = hat(n)`` and ``(1 - cos rho) K^2 = hat(n)^2 / (1 + cos rho)`` Rodrigues'
+        formula becomes ``I + hat(n) + hat(n)^2 / (1 + c)``, ``c = cos(asin|n|) = |z_d,z|``;
+        it is the identity when ``|n| = 0`` (no division by zero). ``R_e = R_EB^T (R_AE^T R)``:
+        entry ``(i, j)`` is column i of ``R_EB`` dotted with column j of ``R_AE^T R``.
+        """
+        R = self._R
+        if np.ndim(yaw_d) == 0 and yaw_d == 0.0:             # R_AE = I
+            zx, zy, Ry = z_d[0], z_d[1], R
+        else:
+            cy, sy = np.cos(yaw_d), np.sin(yaw_d)
+            zx, zy = cy * z_d[0] + sy * z_d[1], cy * z_d[1] - sy * z_d[0]    # z_d^E
+            Ry = np.empty_like(R)                                            # R_AE^T R
+            Ry[0] = cy * R[0] + sy * R[1]
+            Ry[1] = cy * R[1] - sy * R[0]
+            Ry[2] = R[2]
+        c = np.abs(z_d[2])
+        h = 1.0 / (1.0 + c)
+        col = self._tilt                                      # col[i] = column i of R_EB
+        hzx = h * zx
+        np.multiply(hzx, zx, out=col[0, 0])
+        np.subtract(1.0, col[0, 0], out=col[0, 0])            # 1 - h zx^2
+        np.multiply(hzx, zy, out=col[0, 1])
+        np.negative(col[0, 1], out=col[0, 1])                 # -h zx zy
+        np.negative(zx, out=col[0, 2])
+        col[1, 0] = col[0, 1]
+        np.multiply(h * zy, zy, out=col[1, 1])
+        np.subtract(1.0, col[1, 1], out=col[1, 1])            # 1 - h zy^2
+        np.negative(zy, out=col[1, 2])
+        col[2, 0], col[2, 1], col[2, 2] = zx, zy, c
+        entry = lambda i, j: _sum(col[i] * Ry[:, j])
+        err = np.empty((3, self.n))
+        np.subtract(entry(2, 1), entry(1, 2), out=err[0])
+        np.subtract(entry(0, 2), entry(2, 0), out=err[1])
+        np.subtract(entry(1, 0), entry(0, 1), out=err[2])
+        return err
 
     def adaptive_control(self, p_d, v_d, a_d, yaw_d):
+        p_d = _column(p_d, 3)
         if self.adaptive == "integral":
-            self.int_e_p = self.int_e_p + (self.p - p_d) * self.dt
-            self.d_hat = _col(self.K_I) * self.int_e_p
+            self._int_e_p += (self._p - p_d) * self.dt
+            self._d_hat = self.K_I * self._int_e_p
         else:
-            d_new = _col(self._l1_gain) * (self.v_hat - self.v)
-            alpha = _col(self.lpf_alpha)
-            self.d_hat = alpha * self.d_hat + (1.0 - alpha) * d_new
-        u = self.cascaded_control(p_d, v_d, a_d - self.d_hat, yaw_d)
+            d_new = self._l1_gain * (self._v_hat - self._v)
+            self._d_hat = self.lpf_alpha * self._d_hat + (1.0 - self.lpf_alpha) * d_new
+        u = self._cascaded(p_d, _column(v_d, 3), _column(a_d, 3) - self._d_hat, yaw_d)
         if self.adaptive == "l1":
-            T_applied = np.minimum(np.maximum(u, self.umin), self.umax) @ self.B[0]
-            v_hat_dot = (self.gravity + _col(T_applied / self.m) * self.R[:, :, 2]
-                         + self.d_hat + _col(self.A_s) * (self.v_hat - self.v))
-            self.v_hat = self.v_hat + self.dt * v_hat_dot
+            T_applied = self._mix(np.clip(u.T, self.umin, self.umax), np.empty((4, self.n)))[0]
+            v_hat_dot = (self._R[:, 2] * (T_applied * (1.0 / self.m)) + self._d_hat
+                         + self.A_s * (self._v_hat - self._v))
+            v_hat_dot[2] -= self.g
+            self._v_hat += self.dt * v_hat_dot
         return u
+
+    def flip_free(self):
+        """(N,) mask of copies whose body z points up (False also where R is not finite; cheap)."""
+        return self._R[2, 2] >= 0
 
     def diverged(self):
         """(N,) mask: non-finite state or body z pointing down."""
-        finite = (np.isfinite(self.p).all(1) & np.isfinite(self.v).all(1)
-                  & np.isfinite(self.q).all(1) & np.isfinite(self.omega).all(1))
-        return ~finite | (self.R[:, 2, 2] < 0)
+        finite = (np.isfinite(self._p).all(0) & np.isfinite(self._v).all(0)
+                  & np.isfinite(self._q).all(0) & np.isfinite(self._omega).all(0))
+        return ~finite | (self._R[2, 2] < 0)
+
+    def peak_signals(self):
+        """What the peak-attitude metric takes the maximum of: ``x^2 + y^2`` of the quaternion
+        (``sin^2`` of half the tilt; see :func:`aerial_mobility.metrics.tilt_angle`)."""
+        return {"tilt": self._q[1] * self._q[1] + self._q[2] * self._q[2]}

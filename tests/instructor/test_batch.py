@@ -77,7 +77,7 @@ def test_batch_equals_scalar_runs(case):
         batch.set_l1(extra["A_s"], extra["lpf_alpha"])
     if run.controller == "lqr":
         batch.set_lqr(Qs, run.settings["R_lqr"])
-    blog = simulate_batch(run, N, batch=batch)
+    blog = simulate_batch(run, N, batch=batch, keep_log=True)
     assert np.all(blog.diverged_step < 0)
     for i in range(N):
         robot, log = scalar_states(run, gains, v_draws, w_draws, i, extra)
