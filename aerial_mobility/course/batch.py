@@ -27,6 +27,8 @@ import threading
 import numpy as np
 
 from .. import metrics
+from .runs import AXES, DISTURBANCES, make_robot
+from .simulation import CONTROLLERS, sample_reference, simulate
 
 try:
     from ..instructor import vectorized
@@ -64,7 +66,6 @@ class ScalarLoop:
     """
 
     def __init__(self, run, n, seed=None, gains=None):
-        from .experiments import make_robot
         self.n, self.run = n, run
         self.robots = [make_robot(run, None if seed is None else seed + i) for i in range(n)]
         for name, values in (gains or {}).items():
@@ -178,8 +179,6 @@ def make_batch(run, n, seed=None, noise=None, gains=None):
 
 def _loop(run, loop, steps, keep_log):
     """Run the copies of a :class:`ScalarLoop` one by one with :func:`simulate`."""
-    from .experiments import AXES, DISTURBANCES
-    from .simulation import CONTROLLERS, simulate
     axes = AXES[run.vehicle]
     dim, n_u = len(axes), (2 if run.vehicle == "2d" else 4)
     if keep_log:
@@ -210,8 +209,6 @@ def _chunk_steps(run, vehicle, ref, d, t, keep_log, out):
     Fills ``out`` with the chunk's per-copy metrics, divergence steps and, with
     ``keep_log``, its samples.
     """
-    from .experiments import AXES
-    from .simulation import CONTROLLERS
     control = CONTROLLERS[run.vehicle, run.controller]   # the scalar dispatch serves both
     n, steps = vehicle.n, len(t)
     peaks = ("theta", "omega") if run.vehicle == "2d" else ("tilt",)
@@ -325,8 +322,6 @@ def simulate_batch(run, n, seed=None, noise=None, gains=None, batch=None, keep_l
     -------
     BatchLog
     """
-    from .experiments import DISTURBANCES
-    from .simulation import sample_reference
     batch = batch or make_batch(run, n, seed, noise, gains)
     steps = int(run.total_time / batch.dt + 1)
     t = np.arange(steps) * batch.dt
@@ -356,7 +351,6 @@ def batch_metrics(run, blog):
 def logged_metrics(run, blog):
     """The same metrics computed afterwards from the samples of a ``keep_log=True`` run
     (today's computation, :func:`~aerial_mobility.metrics.run_metrics` per copy)."""
-    from .experiments import AXES
     axes = AXES[run.vehicle]
     out = []
     for i in range(blog.p.shape[1]):

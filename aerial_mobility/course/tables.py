@@ -6,7 +6,7 @@ does not apply (an axis without a step) or the run diverged.
 """
 import math
 
-from .experiments import AXES, param_text
+from .runs import AXES, param_text
 
 # the peak attitude (A-3's Q weights; how far the 3D vehicle tilts): key, header, scale
 PEAKS = {"2d": (("theta", "peak |theta| (rad)", 1.0), ("omega", "peak |omega| (rad/s)", 1.0)),

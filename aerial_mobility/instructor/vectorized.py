@@ -193,7 +193,7 @@ class Quadrotor2DBatch(_Batch):
             key = (np.asarray(Q, float).tobytes(), np.asarray(R, float).tobytes())
             if key not in cache:
                 robot = Quadrotor_2D()
-                robot.Q_lqr, robot.R_lqr = Q, R
+                robot.set_lqr_weights(Q, R)
                 cache[key] = robot.K_lqr
             gains.append(cache[key])
         K = np.stack(gains, axis=-1)                          # (2, 6, N)
