@@ -35,7 +35,7 @@ try:
 except ImportError:           # the student release: no vectorised control laws
     vectorized = None
 
-CHUNK = 2048                  # copies per chunk: ~40 live rows of 16 kB fit a 2 MB L2 cache
+CHUNK = 4096                  # copies per chunk: its ~40 live rows of 32 kB fit a 2 MB L2 cache
 WORKERS = min(2, os.cpu_count() or 1)
 SLICE = 64                    # steps a worker advances a chunk before taking the next one
 

@@ -72,12 +72,19 @@ class _Mixer:
                 np.multiply(x[j], s, out=y)
                 for j, s in rest:
                     y += s * x[j]
+                continue
+            if rest and (s > 0 or rest[0][1] > 0):         # the first two terms in one call
+                (k, t), rest = rest[0], rest[1:]
+                if s > 0:
+                    (np.add if t > 0 else np.subtract)(x[j], x[k], out=y)
+                else:
+                    np.subtract(x[k], x[j], out=y)
             else:
                 np.copyto(y, x[j]) if s > 0 else np.negative(x[j], out=y)
-                for j, s in rest:
-                    (np.add if s > 0 else np.subtract)(y, x[j], out=y)
-                if self.scale_out[i] != 1.0:
-                    y *= self.scale_out[i]
+            for j, s in rest:
+                (np.add if s > 0 else np.subtract)(y, x[j], out=y)
+            if self.scale_out[i] != 1.0:
+                y *= self.scale_out[i]
         return out
 
 
@@ -144,18 +151,32 @@ class _Batch:
             setattr(self, name, _gain(value, self.n, name))
 
     def _draws(self):
-        """This step's normals, (k_v + k_w, N): the velocity's rows first, then the rates'."""
+        """This step's normals, (k_v + k_w, N): the velocity's rows first, then the rates'.
+
+        Drawn by Box-Muller from single-precision uniforms (numpy's float32 ``log``, ``sin`` and
+        ``cos`` are vectorised: twice as fast as ``standard_normal``, which cost as much as the
+        rest of the step): exact normals, at float32 resolution, tails cut beyond 5.7 sigma
+        (probability 1e-8). Injected noise (``noise=``) is used as given.
+        """
+        out = self._draw
         if self.noise is not None:
             v, w = self.noise(self.step)
             k = self.N_NOISE[0]
-            self._draw[:k], self._draw[k:] = np.asarray(v).T, np.asarray(w).T
-        else:
-            self.rng.standard_normal(out=self._draw)
-        return self._draw
+            out[:k], out[k:] = np.asarray(v).T, np.asarray(w).T
+            return out
+        flat = out.reshape(-1)
+        half = (flat.size + 1) // 2
+        u = self.rng.random((2, half), dtype=np.float32)
+        radius = np.sqrt(np.float32(-2.0) * np.log1p(-u[0]))     # 1 - u in (0, 1]
+        angle = np.float32(2.0 * math.pi) * u[1]
+        np.multiply(radius, np.cos(angle), out=flat[:half])
+        np.multiply(radius[:flat.size - half], np.sin(angle[:flat.size - half]), out=flat[half:])
+        return out
 
     def _clip(self, u):
         """The rotor forces clipped to the limits, into ``self._u`` (k, N)."""
-        return np.clip(np.asarray(u).T, self.umin, self.umax, out=self._u)
+        np.maximum(np.asarray(u).T, self.umin, out=self._u)
+        return np.minimum(self._u, self.umax, out=self._u)
 
     # the state in the scalar classes' shapes: (N, k) views of the (k, N) rows
     p = property(lambda self: self._p.T, lambda self, x: self._p.__setitem__(..., np.asarray(x).T))
@@ -277,6 +298,7 @@ class QuadrotorBatch(_Batch):
         self._gyro = np.array([[Jz - Jy], [Jx - Jz], [Jy - Jx]])
         self._J_inv_col = np.diag(self._proto.J_inv).reshape(3, 1).copy()
         self.gravity = np.array([0.0, 0.0, -self.g])
+        self._gravity_col = self.gravity.reshape(3, 1)
         self.adaptive = adaptive
         self._wrench = np.empty((4, self.n))
         self._tilt = np.empty((3, 3, self.n))                 # columns of R_EB (see cascaded)
@@ -359,15 +381,14 @@ class QuadrotorBatch(_Batch):
 
     def _integrate_attitude(self, dt):
         """``q = q (x) exp([0, omega dt / 2])`` (body rate: right multiplication), then R(q)."""
-        q, R = self._q, self._R
-        h = (0.5 * dt) * self._omega
-        angle = np.sqrt(_sum(h * h))
-        with np.errstate(invalid="ignore", divide="ignore"):
-            sinc = np.sin(angle) / angle                      # exp([0, h]) = [cos|h|, sinc h]
+        q, R, w = self._q, self._R, self._omega
+        rate = np.sqrt(_sum(w * w))                           # |omega|; exp([0, h]) with
+        angle = (0.5 * dt) * rate                             # h = omega dt / 2 is
+        sinc = np.sin(angle) / np.maximum(angle, 1e-300)      # [cos|h|, sin|h| h / |h|]
         small = angle <= 1e-8
         if small.any():
             sinc[small] = 1.0 - angle[small] ** 2 / 6.0       # Taylor near 0: no 0 / 0
-        e = sinc * h
+        e = (sinc * (0.5 * dt)) * w                           # sin|h| h / |h|
         qv = q[1:]
         new = q * np.cos(angle)                               # [w c, v c]
         new[0] -= _sum(qv * e)                        # - v . e
@@ -399,9 +420,11 @@ class QuadrotorBatch(_Batch):
     def _cascaded(self, p_d, v_d, a_d, yaw_d):
         """The cascaded law with the references as columns (3, 1) or rows (3, N)."""
         R = self._R
-        # desired acceleration f_d = [0, 0, g] + a_d - K_P e_p - K_D e_v
-        f_d = (a_d - self.gravity.reshape(3, 1)
-               - self.K_P * (self._p - p_d) - self.K_D * (self._v - v_d))
+        # desired acceleration f_d = [0, 0, g] + a_d - K_P (p - p_d) - K_D (v - v_d), the
+        # reference terms first (one column when the gains are shared)
+        f_d = a_d - self._gravity_col + self.K_P * p_d + self.K_D * v_d
+        f_d = f_d - self.K_P * self._p
+        f_d -= self.K_D * self._v
         T = self.m * _sum(R[:, 2] * f_d)              # thrust on body z: m (R e3) . f_d
         z_d = f_d * (1.0 / np.sqrt(_sum(f_d * f_d)))  # desired thrust axis
         alpha = self._attitude_error(z_d, yaw_d)
@@ -425,7 +448,8 @@ class QuadrotorBatch(_Batch):
         if np.ndim(yaw_d) == 0 and yaw_d == 0.0:             # R_AE = I
             zx, zy, Ry = z_d[0], z_d[1], R
         else:
-            cy, sy = np.cos(yaw_d), np.sin(yaw_d)
+            trig = math if np.ndim(yaw_d) == 0 else np
+            cy, sy = trig.cos(yaw_d), trig.sin(yaw_d)
             zx, zy = cy * z_d[0] + sy * z_d[1], cy * z_d[1] - sy * z_d[0]    # z_d^E
             Ry = np.empty_like(R)                                            # R_AE^T R
             Ry[0] = cy * R[0] + sy * R[1]
