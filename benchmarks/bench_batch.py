@@ -9,7 +9,9 @@ The step is one 3D ``cascaded_control`` (setpoint [1, 1, 1], yaw 0.5 rad) plus o
 - **today**: :mod:`reference_batch`, the frozen copy of the step before issue 14 (state as
   (N, k) arrays, one array of N copies);
 - **new, 1 worker / 2 workers**: :mod:`aerial_mobility.instructor.vectorized` in chunks of
-  ``batch.CHUNK`` copies stepped by :func:`aerial_mobility.course.batch.run_chunks`.
+  at most ``batch.CHUNK`` copies (``batch.chunk_bounds``) stepped by
+  :func:`aerial_mobility.course.batch.run_parallel` in this process (1 worker) or two worker
+  processes (start-up and the chunks' round trip included).
 
 This machine is a shared VM whose speed drifts between seconds, so the variants are measured
 in turn, several rounds, and the best round of each is kept (the ratios compare like with
@@ -37,7 +39,7 @@ def step(vehicle):
 
 
 def chunks_of(n, chunk, seed=0, noise=None):
-    bounds = list(range(0, n, chunk)) + [n]
+    bounds = batch_module.chunk_bounds(n, chunk)
     make = lambda lo, hi: vectorized.QuadrotorBatch(
         hi - lo, seed, None if noise is None else (lambda k: tuple(x[lo:hi] for x in noise(k))))
     return [make(lo, hi) for lo, hi in zip(bounds[:-1], bounds[1:])]
@@ -52,19 +54,20 @@ def time_reference(n, steps):
     return n * steps / (time.perf_counter() - t0)
 
 
+def _steps(vehicle, steps):
+    """A worker's job: one chunk through ``steps`` steps."""
+    for _ in range(steps):
+        step(vehicle)
+
+
 def time_chunks(n, steps, workers, chunk):
+    """Throughput of the chunks of N copies stepped by ``batch.run_parallel`` (wall time,
+    including the worker processes' start and the chunks' round trip)."""
     vehicles = chunks_of(n, chunk)
     for vehicle in vehicles:
         step(vehicle)                                    # warm-up
-
-    def task(vehicle):
-        for k in range(steps):
-            step(vehicle)
-            if k % batch_module.SLICE == batch_module.SLICE - 1:
-                yield
-
     t0 = time.perf_counter()
-    batch_module.run_chunks([task(v) for v in vehicles], workers)
+    batch_module.run_parallel(_steps, [(v, steps) for v in vehicles], workers)
     return n * steps / (time.perf_counter() - t0)
 
 
@@ -93,8 +96,8 @@ def main():
     args = parser.parse_args()
     sizes = (2000,) if args.quick else (10_000, 100_000)
     rounds = 1 if args.quick else args.rounds
-    work = 200_000 if args.quick else 2_000_000              # vehicle-steps per measurement
-    print(f"3D cascaded step + dynamics, chunks of {args.chunk}, best of {rounds} rounds, "
+    work = 200_000 if args.quick else 5_000_000              # vehicle-steps per measurement
+    print(f"3D cascaded step + dynamics, chunks of at most {args.chunk}, best of {rounds} rounds, "
           f"M vehicle-steps/s (x today's)")
     print(f"same injected noise, today's step vs the new: max |difference| {agreement():.1e}")
     print(f"{'N':>8}  {'today (1 core)':>15}  {'new, 1 worker':>15}  {'new, 2 workers':>15}")

@@ -8,21 +8,23 @@ exactly those of the single runs with those seeds.
 
 How a large batch runs (issue 14):
 
-- **Chunks.** The copies are split into chunks of :data:`CHUNK` copies (the last one
-  shorter), each its own batch vehicle: its arrays stay in the core's cache, and its noise
+- **Chunks.** The copies are split into chunks of at most :data:`CHUNK` copies (equal
+  lengths, :func:`chunk_bounds`), each its own batch vehicle: its arrays stay in the core's cache, and its noise
   comes from its own stream, ``SeedSequence(seed).spawn(...)`` child number c for chunk c.
   So copy i's numbers depend on the seed and on N, never on how the chunks are scheduled.
-- **Threads.** The chunks are stepped on a small thread pool (:data:`WORKERS` threads;
-  numpy releases the GIL inside its loops, so two chunks really run at once), each worker
-  taking the next chunk from a queue and stepping it :data:`SLICE` steps before handing it
-  back, so the workers stay busy until the last step. No BLAS call is made in the step.
+- **Both cores.** With :data:`WORKERS` > 1 the chunks are stepped in that many worker
+  processes (each takes the next chunk, steps it through the run and sends back its metrics
+  and final state). Threads would share one interpreter: numpy releases the GIL inside each
+  call, but the step is a few hundred calls of microseconds, and handing the GIL back and
+  forth between two threads after every one made two threads slower than one here. No
+  BLAS call is made in the step.
 - **Metrics as the batch runs.** Each chunk accumulates the metrics sample by sample
   (:class:`~aerial_mobility.metrics.RunningMetrics`): memory is O(N), whatever the horizon.
   ``keep_log=True`` also keeps every sample (tests, or to draw the copies).
 """
+import concurrent.futures
+import multiprocessing
 import os
-import queue
-import threading
 
 import numpy as np
 
@@ -35,9 +37,8 @@ try:
 except ImportError:           # the student release: no vectorised control laws
     vectorized = None
 
-CHUNK = 4096                  # copies per chunk: its ~40 live rows of 32 kB fit a 2 MB L2 cache
+CHUNK = 8192                  # most copies per chunk: rows of <= 64 kB, a working set near the 2 MB L2
 WORKERS = min(2, os.cpu_count() or 1)
-SLICE = 64                    # steps a worker advances a chunk before taking the next one
 
 
 class BatchLog:
@@ -139,18 +140,25 @@ def _noise_slice(noise, lo, hi):
     return lambda step: tuple(np.asarray(x)[lo:hi] for x in noise(step))
 
 
+def chunk_bounds(n, chunk=None):
+    """Where the chunks of ``n`` copies start and end: ``ceil(n / CHUNK)`` chunks of equal
+    length (within one), at most :data:`CHUNK` each -- a function of ``n`` alone."""
+    count = max(1, -(-n // (chunk or CHUNK)))
+    return [n * i // count for i in range(count + 1)]
+
+
 def make_batch(run, n, seed=None, noise=None, gains=None):
     """The batch vehicle of an :class:`~aerial_mobility.course.experiments.Run`: ``n`` copies with
     the run's settings, optionally overriding gains with (N,) arrays.
 
-    With the vectorised module: :class:`Chunks` of at most :data:`CHUNK` copies, chunk c's
+    With the vectorised module: :class:`Chunks` (:func:`chunk_bounds`), chunk c's
     noise seeded with child c of ``SeedSequence(seed)``; without it: a :class:`ScalarLoop`.
     """
     if vectorized is None:
         if noise is not None:
             raise ValueError("injected noise needs aerial_mobility.instructor.vectorized")
         return ScalarLoop(run, n, seed, gains)
-    bounds = list(range(0, n, CHUNK)) + [n]
+    bounds = chunk_bounds(n)
     streams = np.random.SeedSequence(seed).spawn(len(bounds) - 1)
     vehicles = []
     for lo, hi, stream in zip(bounds[:-1], bounds[1:], streams):
@@ -203,12 +211,9 @@ def _loop(run, loop, steps, keep_log):
     return diverged_step, per_copy, {}
 
 
-def _chunk_steps(run, vehicle, ref, d, t, keep_log, out):
-    """Step one chunk through the whole run, a generator that pauses every :data:`SLICE` steps.
-
-    Fills ``out`` with the chunk's per-copy metrics, divergence steps and, with
-    ``keep_log``, its samples.
-    """
+def _run_chunk(run, vehicle, ref, d, t, keep_log):
+    """Step one chunk through the whole run; returns ``(out, vehicle)``, ``out`` holding the
+    chunk's per-copy metrics, divergence steps and, with ``keep_log``, its samples."""
     control = CONTROLLERS[run.vehicle, run.controller]   # the scalar dispatch serves both
     n, steps = vehicle.n, len(t)
     peaks = ("theta", "omega") if run.vehicle == "2d" else ("tilt",)
@@ -222,79 +227,52 @@ def _chunk_steps(run, vehicle, ref, d, t, keep_log, out):
                    u_cmd=np.empty((steps, n, n_u)))
         log.update({"theta": np.empty((steps, n)), "omega": np.empty((steps, n))}
                    if run.vehicle == "2d" else {"quaternion": np.empty((steps, n, 4))})
-    for start in range(0, steps, SLICE):
-        with np.errstate(all="ignore"):          # diverged copies may produce NaN
-            for k in range(start, min(start + SLICE, steps)):
-                if d is not None:
-                    vehicle.d = d[k]
-                running.sample(k, vehicle._p, vehicle.peak_signals())
-                if keep_log:
-                    log["p"][k] = vehicle.p
-                    if run.vehicle == "2d":
-                        log["theta"][k], log["omega"][k] = vehicle.theta, vehicle.omega
-                    else:
-                        log["quaternion"][k] = vehicle.q
-                u_cmd = control(vehicle, ref, k)
-                vehicle.dynamics(u_cmd)
-                running.forces(vehicle._u, u_cmd.T)
-                if keep_log:
-                    log["u"][k], log["u_cmd"][k] = vehicle.u, u_cmd
-                ok = vehicle.flip_free()             # cheap: flipped or not finite
-                if not ok.all():
-                    diverged_step[~ok & (diverged_step < 0)] = k + 1
-        yield                                     # errstate is per thread: not across a yield
-    with np.errstate(all="ignore"):
+    with np.errstate(all="ignore"):              # diverged copies may produce NaN
+        for k in range(steps):
+            if d is not None:
+                vehicle.d = d[k]
+            running.sample(k, vehicle._p, vehicle.peak_signals())
+            if keep_log:
+                log["p"][k] = vehicle.p
+                if run.vehicle == "2d":
+                    log["theta"][k], log["omega"][k] = vehicle.theta, vehicle.omega
+                else:
+                    log["quaternion"][k] = vehicle.q
+            u_cmd = control(vehicle, ref, k)
+            vehicle.dynamics(u_cmd)
+            running.forces(vehicle._u, u_cmd.T)
+            if keep_log:
+                log["u"][k], log["u_cmd"][k] = vehicle.u, u_cmd
+            ok = vehicle.flip_free()                 # cheap: flipped or not finite
+            if not ok.all():
+                diverged_step[~ok & (diverged_step < 0)] = k + 1
         late = vehicle.diverged() & (diverged_step < 0)    # anything the cheap test missed
     diverged_step[late] = steps
-    out.update(metrics=running.results(finished=diverged_step < 0),
+    out = dict(metrics=running.results(finished=diverged_step < 0),
                diverged_step=diverged_step, log=log)
+    return out, vehicle
 
 
-def run_chunks(tasks, workers=None):
-    """Run generators ``tasks`` to exhaustion on ``workers`` threads (default :data:`WORKERS`).
+def _call(job):
+    function, args = job
+    return function(*args)
 
-    A worker takes a task from the queue, advances it to its next ``yield`` and puts it
-    back; each task is advanced by one thread at a time, in its own order, so the results do
-    not depend on the number of workers.
+
+def run_parallel(function, jobs, workers=None):
+    """``[function(*args) for args in jobs]``, in ``workers`` processes (default
+    :data:`WORKERS`) when there are several jobs; results in the order of ``jobs``.
+
+    Each job runs whole in one process, so its result does not depend on the number of
+    workers. ``function`` and the arguments must pickle (worker processes are forked where
+    the platform can, else spawned).
     """
-    workers = min(WORKERS if workers is None else int(workers), len(tasks))
+    workers = min(WORKERS if workers is None else int(workers), len(jobs))
     if workers <= 1:
-        for task in tasks:
-            for _ in task:
-                pass
-        return
-    todo, errors = queue.SimpleQueue(), []
-    for task in tasks:
-        todo.put(task)
-    remaining = [len(tasks)]
-    lock = threading.Lock()
-
-    def work():
-        while True:
-            with lock:
-                if remaining[0] == 0 or errors:
-                    return
-            try:
-                task = todo.get(timeout=0.05)
-            except queue.Empty:
-                continue
-            try:
-                next(task)
-                todo.put(task)
-            except StopIteration:
-                with lock:
-                    remaining[0] -= 1
-            except BaseException as exc:     # noqa: BLE001 -- re-raised in the caller
-                errors.append(exc)
-                return
-
-    threads = [threading.Thread(target=work, daemon=True) for _ in range(workers)]
-    for thread in threads:
-        thread.start()
-    for thread in threads:
-        thread.join()
-    if errors:
-        raise errors[0]
+        return [function(*args) for args in jobs]
+    methods = multiprocessing.get_all_start_methods()
+    context = multiprocessing.get_context("fork" if "fork" in methods else None)
+    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
+        return list(pool.map(_call, [(function, args) for args in jobs]))
 
 
 def simulate_batch(run, n, seed=None, noise=None, gains=None, batch=None, keep_log=False,
@@ -316,7 +294,8 @@ def simulate_batch(run, n, seed=None, noise=None, gains=None, batch=None, keep_l
     keep_log : bool
         Keep every sample (memory N x steps); the metrics never need them.
     workers : int, optional
-        Threads stepping the chunks (default :data:`WORKERS`); the numbers do not depend on it.
+        Processes stepping the chunks (default :data:`WORKERS`; 1 with injected noise); the
+        numbers do not depend on it.
 
     Returns
     -------
@@ -329,9 +308,12 @@ def simulate_batch(run, n, seed=None, noise=None, gains=None, batch=None, keep_l
     if isinstance(batch, ScalarLoop):
         diverged_step, per_copy, log = _loop(run, batch, steps, keep_log)
         return BatchLog(t, ref, diverged_step, per_copy, **log)
-    outs = [{} for _ in batch.vehicles]
-    run_chunks([_chunk_steps(run, vehicle, ref, d, t, keep_log, out)
-                for vehicle, out in zip(batch.vehicles, outs)], workers)
+    if any(vehicle.noise is not None for vehicle in batch.vehicles):
+        workers = 1                               # injected noise is a local function
+    results = run_parallel(_run_chunk, [(run, vehicle, ref, d, t, keep_log)
+                                        for vehicle in batch.vehicles], workers)
+    outs = [out for out, _ in results]
+    batch.vehicles[:] = [vehicle for _, vehicle in results]   # the final states
     per_copy = [m for out in outs for m in out["metrics"]]
     diverged_step = np.concatenate([out["diverged_step"] for out in outs])
     if not keep_log:

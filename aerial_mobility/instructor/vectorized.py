@@ -109,6 +109,22 @@ def _cross(a, b):
     return out
 
 
+# cos x and sin(x)/x as polynomials in x^2 (highest power first): for |x| <= 0.1 the next
+# terms are below 3e-17, so they equal numpy's cos and sin to the last bit or so
+COS_TAYLOR = (1 / 40320, -1 / 720, 1 / 24, -1 / 2, 1.0)
+SINC_TAYLOR = (1 / 362880, -1 / 5040, 1 / 120, -1 / 6, 1.0)
+
+
+def _horner(coefficients, s):
+    """The polynomial ``coefficients`` (highest power first) at ``s``, by Horner's rule."""
+    out = s * coefficients[0]
+    for c in coefficients[1:-1]:
+        out += c
+        out *= s
+    out += coefficients[-1]
+    return out
+
+
 def _gain(value, n, name):
     """A gain as a float (shared by every copy) or an (N,) array; checked like the scalar ones."""
     value = np.broadcast_to(np.asarray(value, dtype=float), (n,))
@@ -301,7 +317,6 @@ class QuadrotorBatch(_Batch):
         self._gravity_col = self.gravity.reshape(3, 1)
         self.adaptive = adaptive
         self._wrench = np.empty((4, self.n))
-        self._tilt = np.empty((3, 3, self.n))                 # columns of R_EB (see cascaded)
         self.set_l1(self._proto.A_s, self._proto.lpf_alpha)
         self.reset()
 
@@ -382,15 +397,20 @@ class QuadrotorBatch(_Batch):
     def _integrate_attitude(self, dt):
         """``q = q (x) exp([0, omega dt / 2])`` (body rate: right multiplication), then R(q)."""
         q, R, w = self._q, self._R, self._omega
-        rate = np.sqrt(_sum(w * w))                           # |omega|; exp([0, h]) with
-        angle = (0.5 * dt) * rate                             # h = omega dt / 2 is
-        sinc = np.sin(angle) / np.maximum(angle, 1e-300)      # [cos|h|, sin|h| h / |h|]
-        small = angle <= 1e-8
-        if small.any():
-            sinc[small] = 1.0 - angle[small] ** 2 / 6.0       # Taylor near 0: no 0 / 0
-        e = (sinc * (0.5 * dt)) * w                           # sin|h| h / |h|
+        # exp([0, h]) = [cos|h|, sinc|h| h] with h = omega dt / 2
+        s = _sum(w * w)
+        s *= (0.5 * dt) ** 2                                  # |h|^2
+        if s.max() <= 0.01:        # |h| <= 0.1: Taylor series, to 1 ulp, twice cheaper
+            cos, sinc = _horner(COS_TAYLOR, s), _horner(SINC_TAYLOR, s)
+        else:
+            angle = np.sqrt(s)
+            cos = np.cos(angle)
+            sinc = np.sin(angle) / np.maximum(angle, 1e-300)
+            small = angle <= 1e-8
+            sinc[small] = 1.0 - s[small] / 6.0                # no 0 / 0
+        e = (sinc * (0.5 * dt)) * w                           # sinc|h| h
         qv = q[1:]
-        new = q * np.cos(angle)                               # [w c, v c]
+        new = q * cos                                         # [w c, v c]
         new[0] -= _sum(qv * e)                        # - v . e
         new[1:] += q[0] * e                                   # + w e
         new[1:] += _cross(qv, e)                               # + v x e
@@ -440,40 +460,49 @@ class QuadrotorBatch(_Batch):
         ``R_AE = rot_z(yaw_d)``; ``R_EB`` is the rotation about ``n = e3 x z_d^E`` by
         ``rho = asin|n|`` with ``z_d^E = R_AE^T z_d`` (the tilt seen in the yawed frame). With
         ``sin(rho) K = hat(n)`` and ``(1 - cos rho) K^2 = hat(n)^2 / (1 + cos rho)`` Rodrigues'
-        formula becomes ``I + hat(n) + hat(n)^2 / (1 + c)``, ``c = cos(asin|n|) = |z_d,z|``;
-        it is the identity when ``|n| = 0`` (no division by zero). ``R_e = R_EB^T (R_AE^T R)``:
-        entry ``(i, j)`` is column i of ``R_EB`` dotted with column j of ``R_AE^T R``.
+        formula becomes ``R_EB = I + hat(n) + h hat(n)^2``, ``h = 1 / (1 + c)``,
+        ``c = cos(asin|n|) = |z_d,z|`` (the identity when ``|n| = 0``: no division by zero).
+
+        With ``M = R_AE^T R`` (so ``R_e = R_EB^T M``), ``hat(n)^2 = n n^T - |n|^2 I`` and
+        ``vee(hat(n) M + M^T hat(n)) = tr(M) n - M n`` this is, without forming ``R_d``::
+
+            vee(R_e - R_e^T) = a - tr(M) n + M n + h (M^T n x n - |n|^2 a),  a = vee(M - M^T)
+
+        with ``n = (-z_y, z_x, 0)`` in components of ``z_d^E``.
         """
         R = self._R
         if np.ndim(yaw_d) == 0 and yaw_d == 0.0:             # R_AE = I
-            zx, zy, Ry = z_d[0], z_d[1], R
+            zx, zy, M = z_d[0], z_d[1], R
         else:
             trig = math if np.ndim(yaw_d) == 0 else np
             cy, sy = trig.cos(yaw_d), trig.sin(yaw_d)
             zx, zy = cy * z_d[0] + sy * z_d[1], cy * z_d[1] - sy * z_d[0]    # z_d^E
-            Ry = np.empty_like(R)                                            # R_AE^T R
-            Ry[0] = cy * R[0] + sy * R[1]
-            Ry[1] = cy * R[1] - sy * R[0]
-            Ry[2] = R[2]
-        c = np.abs(z_d[2])
-        h = 1.0 / (1.0 + c)
-        col = self._tilt                                      # col[i] = column i of R_EB
-        hzx = h * zx
-        np.multiply(hzx, zx, out=col[0, 0])
-        np.subtract(1.0, col[0, 0], out=col[0, 0])            # 1 - h zx^2
-        np.multiply(hzx, zy, out=col[0, 1])
-        np.negative(col[0, 1], out=col[0, 1])                 # -h zx zy
-        np.negative(zx, out=col[0, 2])
-        col[1, 0] = col[0, 1]
-        np.multiply(h * zy, zy, out=col[1, 1])
-        np.subtract(1.0, col[1, 1], out=col[1, 1])            # 1 - h zy^2
-        np.negative(zy, out=col[1, 2])
-        col[2, 0], col[2, 1], col[2, 2] = zx, zy, c
-        entry = lambda i, j: _sum(col[i] * Ry[:, j])
-        err = np.empty((3, self.n))
-        np.subtract(entry(2, 1), entry(1, 2), out=err[0])
-        np.subtract(entry(0, 2), entry(2, 0), out=err[1])
-        np.subtract(entry(1, 0), entry(0, 1), out=err[2])
+            M = np.empty_like(R)                                             # R_AE^T R
+            M[0] = cy * R[0] + sy * R[1]
+            M[1] = cy * R[1] - sy * R[0]
+            M[2] = R[2]
+        h = 1.0 / (1.0 + np.abs(z_d[2]))
+        a = np.empty((3, self.n))                             # a = vee(M - M^T)
+        np.subtract(M[2, 1], M[1, 2], out=a[0])
+        np.subtract(M[0, 2], M[2, 0], out=a[1])
+        np.subtract(M[1, 0], M[0, 1], out=a[2])
+        err = zx * M[:, 1]                                    # a + M n, n = (-zy, zx, 0)
+        err -= zy * M[:, 0]
+        err += a
+        trace = M[0, 0] + M[1, 1]
+        trace += M[2, 2]
+        err[0] += trace * zy                                  # - tr(M) n
+        err[1] -= trace * zx
+        m = zx * M[1]                                         # m = M^T n
+        m -= zy * M[0]
+        nn = zx * zx + zy * zy                                # |n|^2
+        g = a * -nn                                           # m x n - |n|^2 a
+        g[0] -= m[2] * zx
+        g[1] -= m[2] * zy
+        g[2] += m[0] * zx
+        g[2] += m[1] * zy
+        g *= h
+        err += g
         return err
 
     def adaptive_control(self, p_d, v_d, a_d, yaw_d):
