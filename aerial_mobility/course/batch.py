@@ -36,6 +36,9 @@ try:
     from ..instructor import vectorized
 except ImportError:           # the student release: no vectorised control laws
     vectorized = None
+_package = lambda module_file: os.path.dirname(os.path.dirname(os.path.abspath(module_file)))
+if vectorized is not None and _package(vectorized.__file__) != _package(__file__):
+    vectorized = None         # another tree's (an editable install's): not this tree's laws
 
 CHUNK = 8192                  # most copies per chunk: rows of <= 64 kB, a working set near the 2 MB L2
 WORKERS = min(2, os.cpu_count() or 1)
