@@ -1,13 +1,7 @@
-"""meshcat: offline HTML, snapshots, and no server left behind."""
-import os
+"""meshcat: offline HTML and snapshots (the server's lifecycle: test_viewer_lifecycle.py)."""
 import re
-import select
-import signal
-import subprocess
-import sys
-import time
 import base64
-from pathlib import Path
+import sys
 
 import umsgpack
 
@@ -18,23 +12,8 @@ from aerial_mobility.course import cli
 from aerial_mobility.course import experiments as ex
 from aerial_mobility.course import visualize as vz
 
-from conftest import ROOT
 
 XML_NAMESPACE = "http://www.w3.org/1999/xhtml"
-
-
-def meshcat_servers():
-    """PIDs of running meshcat server processes (read from /proc)."""
-    pids = []
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                cmd = (entry / "cmdline").read_bytes()
-            except OSError:
-                continue
-            if b"meshcat.servers.zmqserver" in cmd:
-                pids.append(int(entry.name))
-    return pids
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +25,6 @@ def html():
         return vz.offline_html(vis)
 
 
-@pytest.mark.B2
 def test_html_is_offline_and_holds_the_animation(html):
     urls = set(re.findall(r"https?://[^\s\"'<>()]+", html))
     assert urls <= {XML_NAMESPACE}, urls - {XML_NAMESPACE}
@@ -68,7 +46,6 @@ def test_html_is_offline_and_holds_the_animation(html):
     assert sum(p.startswith(base + "/quad/arm") for p in drawn) == 4
 
 
-@pytest.mark.A2
 def test_poses_put_the_planar_vehicle_in_the_xz_plane():
     result = ex.execute(ex.q2_2d((1.0, 1.0), total_time=1.0), noise=False)
     T = vz.poses(result.log, planar=True)
@@ -82,7 +59,6 @@ def test_poses_put_the_planar_vehicle_in_the_xz_plane():
 
 @pytest.mark.skipif(vz.find_chromium() is None,
                     reason="Chromium is not installed (apt-get install -y chromium)")
-@pytest.mark.B2
 def test_three_snapshots_differ_and_show_the_vehicle(html, tmp_path):
     import matplotlib.image
     images, orange_counts = [], []
@@ -103,7 +79,6 @@ def test_three_snapshots_differ_and_show_the_vehicle(html, tmp_path):
     assert orange_counts[0] < orange_counts[2]
 
 
-@pytest.mark.B2
 def test_camera_fit_keeps_every_path_point_in_the_frame_and_fills_it():
     """Without Chromium too: seen through the fitted camera (a pinhole with meshcat's 75 deg
     vertical field of view, 4:3), every flown and desired point of question 2 lies inside the
@@ -147,7 +122,6 @@ def vehicle_only_html(results):
 
 @pytest.mark.skipif(vz.find_chromium() is None,
                     reason="Chromium is not installed (apt-get install -y chromium)")
-@pytest.mark.B2
 @pytest.mark.parametrize("task, times", [("spiral", (1.0, 4.0, 8.0)), ("setpoint", (1.0, 8.0))])
 def test_camera_keeps_the_vehicle_in_the_picture(task, times, tmp_path):
     """`quadrotor.py 2 --task spiral --snapshots 1 4 8` (and the setpoint): the vehicle is in
@@ -166,57 +140,7 @@ def test_camera_keeps_the_vehicle_in_the_picture(task, times, tmp_path):
     print(f"{task}: vehicle pixels at t = " + ", ".join(f"{t:g} s: {n}" for t, n in counts.items()))
 
 
-@pytest.mark.B2
-def test_cli_with_visualisation_and_no_wait_leaves_no_server(run, tmp_path):
-    before = set(meshcat_servers())
-    out = tmp_path / "q.html"
-    proc = run("quadrotor.py", "2", "--task", "setpoint", "--no-plot", "--no-wait",
-               "--total-time", "2", "--html", out)
-    assert proc.returncode == 0, proc.stderr
-    assert "meshcat: open http://127.0.0.1:" in proc.stdout
-    assert out.stat().st_size > 100_000
-    time.sleep(0.5)
-    assert set(meshcat_servers()) - before == set()
-
-
-@pytest.mark.A2
-def test_ctrl_c_while_waiting_stops_the_server(tmp_path):
-    """On a terminal the script waits for Enter; Ctrl-C ends it and the server with it."""
-    import pty
-    before = set(meshcat_servers())
-    master, slave = pty.openpty()
-    env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT))
-    proc = subprocess.Popen([sys.executable, str(ROOT / "2d.py"), "2", "--no-plot",
-                             "--setpoint", "1", "1", "--total-time", "1"],
-                            cwd=tmp_path, env=env, stdin=slave, stdout=slave, stderr=slave,
-                            start_new_session=True)
-    os.close(slave)
-    output = b""
-    deadline = time.time() + 60
-    while b"Press Enter" not in output and time.time() < deadline:
-        ready, _, _ = select.select([master], [], [], 1.0)   # never block past the deadline
-        if not ready:
-            continue
-        try:
-            output += os.read(master, 4096)
-        except OSError:
-            break
-    assert b"Press Enter" in output, output.decode(errors="replace")
-    assert set(meshcat_servers()) - before, "the server should run while waiting"
-    os.killpg(proc.pid, signal.SIGINT)
-    try:
-        proc.wait(timeout=30)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    os.close(master)
-    assert proc.returncode == 0                     # Ctrl-C at the prompt is a normal end
-    time.sleep(0.5)
-    assert set(meshcat_servers()) - before == set()
-    assert b"Traceback" not in output
-
-
-@pytest.mark.A2
+@pytest.mark.uses("A1", "A2")
 def test_meshcat_failing_to_start_is_reported_once_and_the_run_completes(monkeypatch, capsys,
                                                                          tmp_path):
     import meshcat
@@ -236,7 +160,6 @@ def test_meshcat_failing_to_start_is_reported_once_and_the_run_completes(monkeyp
     assert "setpoint_1_1" in captured.out                    # the table was printed
 
 
-@pytest.mark.A2
 def test_snapshots_without_chromium_fail_in_one_line(monkeypatch, capsys, tmp_path):
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(vz, "find_chromium", lambda: None)
