@@ -102,7 +102,7 @@ def main():
     print(f"same injected noise, today's step vs the new: max |difference| {agreement():.1e}")
     print(f"{'N':>8}  {'today (1 core)':>15}  {'new, 1 worker':>15}  {'new, 2 workers':>15}")
     for n in sizes:
-        steps = max(20, work // n)
+        steps = max(200, work // n)              # the same run length for both sizes
         best = {"today": 0.0, 1: 0.0, 2: 0.0}
         for _ in range(rounds):
             best["today"] = max(best["today"], time_reference(n, steps))

@@ -40,7 +40,7 @@ _package = lambda module_file: os.path.dirname(os.path.dirname(os.path.abspath(m
 if vectorized is not None and _package(vectorized.__file__) != _package(__file__):
     vectorized = None         # another tree's (an editable install's): not this tree's laws
 
-CHUNK = 8192                  # most copies per chunk: rows of <= 64 kB, a working set near the 2 MB L2
+CHUNK = 5000                  # most copies per chunk: rows of <= 40 kB, a working set near the 2 MB L2
 WORKERS = min(2, os.cpu_count() or 1)
 
 
