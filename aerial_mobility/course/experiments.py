@@ -181,7 +181,7 @@ def execute(run, seed=DEFAULT_SEED, noise=True):
     if log.diverged:
         return Result(run, log, null_metrics(axes))
     m = metrics.run_metrics(log.t, log.p, log.ref.p, log.u, axes,
-                            run.trajectory.step_target, log.u_cmd)
+                            run.trajectory.step_target, log.u_cmd, **metrics.attitude_signals(log))
     return Result(run, log, m)
 
 

@@ -316,4 +316,5 @@ def null_metrics(axes):
     """The metrics of a run that diverged: every entry ``None``."""
     nothing = {name: None for name in axes}
     return {"rise_time": dict(nothing), "overshoot_pct": dict(nothing),
-            "rmse": {**nothing, "combined": None}, "energy": None, "saturation": None}
+            "rmse": {**nothing, "combined": None}, "energy": None, "saturation": None,
+            "peak_attitude": None}
