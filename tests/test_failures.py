@@ -139,6 +139,18 @@ def test_a_huge_sweep_count_is_refused_before_anything_is_built(tmp_path):
     assert "300000000 copies" in one_line(proc)
 
 
+def test_a_run_beyond_the_machines_memory_is_refused_up_front(monkeypatch, capsys, tmp_path):
+    from aerial_mobility.course import cli
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(files, "available_memory", lambda: 64 * 2**20)     # a 64 MiB machine
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main("3d", ["2", "--seeds", "10000", "--total-time", "600", "--no-vis"])
+    assert exit_info.value.code == 2
+    [line] = capsys.readouterr().err.strip().splitlines()
+    assert "would need about" in line and "GiB of memory" in line and "0.1 GiB available" in line
+    assert not list(tmp_path.iterdir())
+
+
 def test_json_is_strict_and_names_the_horizon(run, tmp_path):
     out = tmp_path / "r.json"
     proc = run("2d.py", "2", "--no-vis", "--setpoint", "1", "1", "--total-time", "2",

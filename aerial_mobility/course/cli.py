@@ -126,6 +126,10 @@ def translate(parser, vehicle, args):
         if not 0 <= t <= horizon:
             parser.error(f"argument --snapshots: times must be in [0, {horizon:.4g}] s (the "
                          f"horizon), got {t:g}")
+    try:
+        jobs.check_memory(todo, args.seeds or 1)    # before anything is built
+    except ValueError as exc:
+        parser.error(str(exc))
     for option, path in (("--json", args.json), ("--html", args.html)):
         try:
             path is None or files.check_writable(path)

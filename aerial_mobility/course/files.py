@@ -114,3 +114,23 @@ def check_backend():
     finally:
         if name is not None:
             os.environ["MPLBACKEND"] = name
+
+
+def available_memory():
+    """Bytes of memory the machine can still give (``MemAvailable``), or None if unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def check_memory(needed, what):
+    """``ValueError`` naming the size when ``needed`` bytes exceed what the machine has."""
+    available = available_memory()
+    if available is not None and needed > 0.8 * available:
+        raise ValueError(f"{what} would need about {needed / 2**30:.1f} GiB of memory; this "
+                         f"machine has {available / 2**30:.1f} GiB available")

@@ -17,6 +17,7 @@ import sys
 from dataclasses import dataclass
 
 from . import experiments as ex
+from . import files
 from .files import atomic_write
 from .tables import table, text_table
 
@@ -44,6 +45,19 @@ class Outputs:
     html: str = None              # path of the offline HTML export, or None
     snapshots: tuple = ()         # simulated times (s) of PNG screenshots
     wait: bool = True             # keep the viewer up until Enter
+
+
+#: Memory estimates: a single run's log per step (state, forces, reference, figures),
+#: and one copy of a batch (metrics are accumulated as it runs: no per-step log).
+LOG_BYTES_PER_STEP, BATCH_BYTES_PER_COPY = 2048, 8192
+
+
+def check_memory(runs, n_seeds):
+    """``ValueError`` naming the size if ``runs`` (each over ``n_seeds`` seeds) would need
+    more memory than the machine has; checked before anything is built."""
+    steps = max((run.total_time for run in runs), default=0.0) / 0.01 + 1
+    needed = len(runs) * (steps * LOG_BYTES_PER_STEP + n_seeds * BATCH_BYTES_PER_COPY)
+    files.check_memory(needed, "this run")
 
 
 def strict(value):

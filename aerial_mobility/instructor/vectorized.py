@@ -30,7 +30,9 @@ import numpy as np
 
 from ..math_utils import R_to_euler_rpy
 from ..quadrotor import Quadrotor
+from ..quadrotor import diverged as spatial_diverged
 from ..quadrotor_2d import Quadrotor_2D
+from ..quadrotor_2d import diverged as planar_diverged
 
 GAINS = ("K_P", "K_D", "K_Ptau", "K_Dtau")
 
@@ -237,6 +239,7 @@ class Quadrotor2DBatch(_Batch):
         self._K = K[:, :, :1].copy() if len(cache) == 1 else K
 
     def dynamics(self, u):
+        """Mirrors :meth:`Quadrotor_2D.dynamics` (A-1) for N copies."""
         u = self._clip(u)
         T, tau = self._mix(u, self._wrench)                   # [T, tau] = B u
         theta = self.theta
@@ -265,6 +268,7 @@ class Quadrotor2DBatch(_Batch):
         return self._unmix((T, tau), np.empty((2, self.n))).T
 
     def cascaded_control(self, p_d, v_d, a_d, omega_d=0.0, tau_d=0.0):
+        """Mirrors :meth:`Quadrotor_2D.cascaded_control` (A-2) for N copies."""
         f_d = (_column(a_d, 2) + np.array([[0.0], [self.g]])
                - self.K_P * (self._p - _column(p_d, 2)) - self.K_D * (self._v - _column(v_d, 2)))
         s, c = np.sin(self.theta), np.cos(self.theta)
@@ -275,6 +279,7 @@ class Quadrotor2DBatch(_Batch):
         return self._rotors(T, tau)
 
     def linear_control(self, p_d):
+        """Mirrors :meth:`Quadrotor_2D.linear_control` (A-3) for N copies."""
         x = self._x                                           # x - x_d = [p - p_d, v, theta, omega]
         np.subtract(self._p, _column(p_d, 2), out=x[:2])
         x[2:4], x[4], x[5] = self._v, self.theta, self.omega
@@ -288,10 +293,8 @@ class Quadrotor2DBatch(_Batch):
         return np.abs(self.theta) <= np.pi / 2
 
     def diverged(self):
-        """(N,) mask: non-finite state or |theta| > pi/2."""
-        finite = (np.isfinite(self._p).all(0) & np.isfinite(self._v).all(0)
-                  & np.isfinite(self.theta) & np.isfinite(self.omega))
-        return ~finite | (np.abs(self.theta) > np.pi / 2)
+        """(N,) mask: the planar vehicle's own test (:func:`quadrotor_2d.diverged`)."""
+        return planar_diverged(self._p.T, self._v.T, self.theta, self.omega)
 
     def peak_signals(self):
         """What the peak-attitude metric takes the maximum of: |theta| (rad), |omega| (rad/s)."""
@@ -371,6 +374,7 @@ class QuadrotorBatch(_Batch):
                                                    else (A_s, lpf_alpha, gain))
 
     def dynamics(self, u):
+        """Mirrors :meth:`Quadrotor.dynamics` (B-1) for N copies."""
         u = self._clip(u)
         wrench = self._mix(u, self._wrench)                   # [T, tau] = B u
         T, tau = wrench[0], wrench[1:]
@@ -435,6 +439,7 @@ class QuadrotorBatch(_Batch):
         np.add(yz, wt[0], out=R[2, 1])
 
     def cascaded_control(self, p_d, v_d, a_d, yaw_d):
+        """Mirrors :meth:`Quadrotor.cascaded_control` (B-2) for N copies."""
         return self._cascaded(_column(p_d, 3), _column(v_d, 3), _column(a_d, 3), yaw_d)
 
     def _cascaded(self, p_d, v_d, a_d, yaw_d):
@@ -506,6 +511,7 @@ class QuadrotorBatch(_Batch):
         return err
 
     def adaptive_control(self, p_d, v_d, a_d, yaw_d):
+        """Mirrors :meth:`Quadrotor.adaptive_control` with ``_integral_update``, ``_l1_update`` and ``_l1_predict`` (B-3) for N copies."""
         p_d = _column(p_d, 3)
         if self.adaptive == "integral":
             self._int_e_p += (self._p - p_d) * self.dt
@@ -527,10 +533,8 @@ class QuadrotorBatch(_Batch):
         return self._R[2, 2] >= 0
 
     def diverged(self):
-        """(N,) mask: non-finite state or body z pointing down."""
-        finite = (np.isfinite(self._p).all(0) & np.isfinite(self._v).all(0)
-                  & np.isfinite(self._q).all(0) & np.isfinite(self._omega).all(0))
-        return ~finite | (self._R[2, 2] < 0)
+        """(N,) mask: the 3D vehicle's own test (:func:`quadrotor.diverged`)."""
+        return spatial_diverged(self._p.T, self._v.T, self._q.T, self._omega.T, self._R[2, 2])
 
     def peak_signals(self):
         """What the peak-attitude metric takes the maximum of: ``x^2 + y^2`` of the quaternion
