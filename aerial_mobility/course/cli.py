@@ -7,8 +7,6 @@ option that carried it (one line on stderr, exit status 2). Then one job of
 """
 import argparse
 import sys
-import traceback
-from pathlib import Path
 
 from . import experiments as ex
 from . import files, jobs, runs, sweep
@@ -182,7 +180,7 @@ def main(vehicle, argv=None):
         sys.stdout.flush()                      # a closed or full stdout fails here, not at exit
         return status
     except NotImplementedError as exc:          # a stub of the student release
-        print(f"{script}: {stub_message(exc)}", file=sys.stderr)
+        print(f"{script}: {jobs.stub_message(exc)}", file=sys.stderr)
     except KeyboardInterrupt:                   # Ctrl-C during a run: the viewer is stopped
         print(f"{script}: interrupted", file=sys.stderr)
         return jobs.EXIT_INTERRUPTED
@@ -192,11 +190,3 @@ def main(vehicle, argv=None):
         print(f"{script}: cannot write {exc.filename or 'to standard output'}: "
               f"{exc.strerror or exc}", file=sys.stderr)
     return jobs.EXIT_FAILED
-
-
-def stub_message(exc):
-    """'Problem A-2: complete Quadrotor_2D.cascaded_control (aerial_mobility/...py:153)'."""
-    frame = traceback.extract_tb(exc.__traceback__)[-1]
-    path, root = Path(frame.filename).resolve(), Path(__file__).resolve().parents[2]
-    where = path.relative_to(root) if path.is_relative_to(root) else path
-    return f"{exc} ({where}:{frame.lineno})"

@@ -14,7 +14,9 @@ import json
 import math
 import re
 import sys
+import traceback
 from dataclasses import dataclass
+from pathlib import Path
 
 from . import experiments as ex
 from . import files
@@ -158,3 +160,11 @@ def run_sweep(vehicle, question, run, axes, n_seeds, seed, noise, metric, output
         write_json(outputs.json, result.summaries)
         print(f"JSON written to {outputs.json}", file=out)
     return EXIT_DIVERGED if result.diverged.any() else EXIT_OK
+
+
+def stub_message(exc):
+    """'Problem A-2: complete Quadrotor_2D.cascaded_control (aerial_mobility/...py:153)'."""
+    frame = traceback.extract_tb(exc.__traceback__)[-1]
+    path, root = Path(frame.filename).resolve(), Path(__file__).resolve().parents[2]
+    where = path.relative_to(root) if path.is_relative_to(root) else path
+    return f"{exc} ({where}:{frame.lineno})"
