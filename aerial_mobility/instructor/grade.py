@@ -496,7 +496,7 @@ def main(argv=None):
             raise GradeError("--time-limit and --test-time-limit must be positive")
         result = grade(args.submission, args.hidden, args.user, args.as_root, args.time_limit,
                        args.test_time_limit)
-    except GradeError as exc:
+    except (GradeError, release.ReleaseError) as exc:   # e.g. run from an installed copy
         print(f"grade: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as exc:
