@@ -122,7 +122,7 @@ def vehicle_only_html(results):
 
 @pytest.mark.skipif(vz.find_chromium() is None,
                     reason="Chromium is not installed (apt-get install -y chromium)")
-@pytest.mark.parametrize("task, times", [("spiral", (1.0, 4.0, 8.0)), ("setpoint", (1.0, 8.0))])
+@pytest.mark.parametrize("task, times", [("spiral", (1.0, 4.0, 8.0)), ("setpoint", (1.0, 4.0, 8.0))])
 def test_camera_keeps_the_vehicle_in_the_picture(task, times, tmp_path):
     """`quadrotor.py 2 --task spiral --snapshots 1 4 8` (and the setpoint): the vehicle is in
     every snapshot, away from the border, at a size one can see."""
