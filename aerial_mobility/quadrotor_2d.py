@@ -169,8 +169,7 @@ class Quadrotor_2D:
 
     @Q_lqr.setter
     def Q_lqr(self, value):
-        self._set_weights(validation.weight_matrix("Q_lqr", value, 6, definite=False),
-                          self._R_lqr)
+        self.set_lqr_weights(value, self._R_lqr)
 
     @property
     def R_lqr(self):
@@ -179,8 +178,7 @@ class Quadrotor_2D:
 
     @R_lqr.setter
     def R_lqr(self, value):
-        self._set_weights(self._Q_lqr,
-                          validation.weight_matrix("R_lqr", value, 2, definite=True))
+        self.set_lqr_weights(self._Q_lqr, value)
 
     def set_lqr_weights(self, Q, R):
         """Set both LQR weights at once (one gain computation; refused together)."""

@@ -23,7 +23,10 @@ class Axis:
 
 
 def parse_axis(text, allowed):
-    """``"K_P=1:10:10"`` -> Axis('K_P', linspace(1, 10, 10)); ``ValueError`` naming the fault."""
+    """``"K_P=1:10:10"`` -> Axis('K_P', linspace(1, 10, 10)); ``ValueError`` naming the fault.
+
+    A COUNT that alone is more copies than a sweep may have is refused before the
+    values are made."""
     form = "NAME=START:STOP:COUNT"
     name, sep, spec = text.partition("=")
     if not sep or name not in allowed:
@@ -39,6 +42,8 @@ def parse_axis(text, allowed):
         raise ValueError(f"{name} values must be finite and non-negative, got {text!r}")
     if count < 1:
         raise ValueError(f"COUNT must be at least 1, got {text!r}")
+    if count > MAX_COPIES:
+        raise ValueError(f"{count} copies (cells x seeds) is more than {MAX_COPIES}")
     return Axis(name, np.linspace(start, stop, count))
 
 
@@ -57,14 +62,10 @@ def check_sweep(run, texts, n_seeds, metric=None):
     if len(texts) > 2:
         raise ValueError(f"one or two gains, got {len(texts)}")
     allowed = GAIN_NAMES + (("K_I",) if run.vehicle == "3d" else ())
-    counts = []
-    for text in texts:                         # the counts first: nothing big is built
-        count = text.rpartition(":")[2]
-        counts.append(int(count) if count.strip().isdigit() else 1)
-    copies = int(np.prod(counts, dtype=float)) * n_seeds
+    axes = [parse_axis(text, allowed) for text in texts]      # nothing big is built yet
+    copies = int(np.prod([len(a.values) for a in axes])) * n_seeds
     if copies > MAX_COPIES:
         raise ValueError(f"{copies} copies (cells x seeds) is more than {MAX_COPIES}")
-    axes = [parse_axis(text, allowed) for text in texts]
     names = [a.name for a in axes]
     if len(set(names)) != len(names):
         raise ValueError("the two gains must differ")
