@@ -25,6 +25,7 @@ import matplotlib.colors
 import numpy as np
 
 from .files import atomic_path
+from .runs import DEFAULT_TOTAL_TIME, GAIN_NAMES
 
 FIGURE_DIR = Path("figures")
 DPI = 100
@@ -35,8 +36,6 @@ DASHES = ((0, (5, 3)), (0, (2, 2)), (0, (7, 2, 1, 2)))                  # per ax
 PART = {"2d": "A", "3d": "B"}
 CONTROLLER_WORDS = {"cascaded": "cascaded control", "lqr": "LQR", "integral":
                     "integral adaptive control", "l1": "L1 adaptive control"}
-DEFAULT_TOTAL_TIME = {"2d": 2 * math.pi, "3d": 3 * math.pi}
-GAIN_NAMES = ("K_P", "K_D", "K_Ptau", "K_Dtau")
 
 
 def display_available():
@@ -306,17 +305,9 @@ def _path_3d(ax, log):
               frameon=False)
 
 
-def true_disturbance(run, t):
-    """The disturbance d(t) the run applied (m/s^2, ``(N, 3)``), from ``run.disturbance``
-    (a name in ``experiments.DISTURBANCES``); zeros for 'none'."""
-    from .experiments import DISTURBANCES
-    d = DISTURBANCES[run.disturbance]
-    return np.zeros((len(t), 3)) if d is None else np.broadcast_to(d(t), (len(t), 3))
-
-
 def _disturbance_panels(axs, result):
-    run, log = result.run, result.log
-    d = true_disturbance(run, log.t)
+    log = result.log
+    d = np.zeros((len(log.t), 3)) if log.d is None else log.d     # the d the run applied
     for i, (ax, name) in enumerate(zip(axs, "xyz")):
         ax.plot(log.t, log.d_hat[:, i], color=AXIS_COLORS[i], label=f"d_hat_{name} (estimate)")
         ax.plot(log.t, d[:, i], label=f"d_{name} (true)", **DESIRED)

@@ -38,7 +38,7 @@ def _quiet_worker():
 
 def _figure(vehicle, q, index, seed, figure_dir):
     """In a worker: simulate run ``index`` of question ``q`` with ``seed`` and draw it."""
-    run = (ex.all_runs_2d(q) if vehicle == "2d" else ex.all_runs_3d(q))[index]
+    run = ex.question_runs(vehicle, q)[index]
     return plotting.plot_run(ex.execute(run, seed=seed), figure_dir)
 
 
@@ -64,7 +64,7 @@ def build_report(seeds, out, seed=ex.DEFAULT_SEED, progress=sys.stderr):
 
 def _build(seeds, out, seed, progress, figure_dir, final_dir):
     plan = [(vehicle, q, run) for vehicle, q in ORDER if q > 1
-            for run in (ex.all_runs_2d(q) if vehicle == "2d" else ex.all_runs_3d(q))]
+            for run in ex.question_runs(vehicle, q)]
     with concurrent.futures.ProcessPoolExecutor(FIGURE_WORKERS, initializer=_quiet_worker) as pool:
         try:
             return _write(seeds, out, seed, progress, figure_dir, final_dir, plan, pool)
@@ -117,7 +117,7 @@ def _write(seeds, out, seed, progress, figure_dir, final_dir, plan, pool):
 
 def main(argv=None):
     parser = OneLineParser(prog="python -m aerial_mobility.course.report",
-                                     description=__doc__.strip().splitlines()[0])
+                           description=__doc__.strip().splitlines()[0])
     parser.add_argument("--seeds", type=int, default=20, help="noisy runs per experiment (20)")
     parser.add_argument("--seed", type=int, default=ex.DEFAULT_SEED, help="first seed (0)")
     parser.add_argument("--out", default="figures/REPORT.md", help="Markdown file to write")
