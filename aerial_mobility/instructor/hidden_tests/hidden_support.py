@@ -24,6 +24,12 @@ def student_with(cls, **reference_methods):
     return type(cls.__name__, (cls,), reference_methods)
 
 
+def random_gains(rng):
+    """Cascaded-control gains drawn in the assignment's hint ranges (1-10, 10-200)."""
+    return dict(K_P=rng.uniform(1, 10), K_D=rng.uniform(1, 10),
+                K_Ptau=rng.uniform(10, 200), K_Dtau=rng.uniform(10, 200))
+
+
 def mismatches(label, got, want, rtol=RTOL, atol=ATOL):
     """'' when ``got`` matches ``want``, else one line saying where and by how much."""
     got, want = np.asarray(got, dtype=float), np.asarray(want, dtype=float)

@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from hidden_support import (check, compare_runs, fly, mismatches, quiet, ref_2d, ref_traj,
-                            student_2d, student_traj, student_with)
+from hidden_support import (check, compare_runs, fly, mismatches, quiet, random_gains, ref_2d,
+                            ref_traj, student_2d, student_traj, student_with)
 
 S, R = student_2d.Quadrotor_2D, ref_2d.Quadrotor_2D
 G = 9.81
@@ -91,8 +91,7 @@ def test_a2_cascaded_control_matches_the_reference_at_random_states():
     out = []
     for i in range(60):
         stu, ref = S(), R()
-        gains = dict(K_P=rng.uniform(1, 10), K_D=rng.uniform(1, 10),
-                     K_Ptau=rng.uniform(10, 200), K_Dtau=rng.uniform(10, 200))
+        gains = random_gains(rng)
         for robot in (stu, ref):
             set_state(robot, np.random.default_rng(2000 + i))
             for k, v in gains.items():

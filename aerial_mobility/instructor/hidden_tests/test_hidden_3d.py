@@ -4,8 +4,9 @@ import math
 import numpy as np
 import pytest
 
-from hidden_support import (check, compare_runs, fly, mismatches, quiet, random_rotation,
-                            ref_3d, ref_traj, student_3d, student_traj, student_with)
+from hidden_support import (check, compare_runs, fly, mismatches, quiet, random_gains,
+                            random_rotation, ref_3d, ref_traj, student_3d, student_traj,
+                            student_with)
 from am_reference.math_utils import quat_to_R
 
 S, R = student_3d.Quadrotor, ref_3d.Quadrotor
@@ -102,8 +103,7 @@ def test_b2_cascaded_control_and_spiral_match_the_reference():
     out = []
     for i in range(60):
         stu, ref = S(), R()
-        gains = dict(K_P=rng.uniform(1, 10), K_D=rng.uniform(1, 10),
-                     K_Ptau=rng.uniform(10, 200), K_Dtau=rng.uniform(10, 200))
+        gains = random_gains(rng)
         for robot in (stu, ref):
             state = np.random.default_rng(2200 + i)
             set_state(robot, state)
