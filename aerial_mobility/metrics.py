@@ -104,14 +104,6 @@ def peak_attitude(theta=None, omega=None, quaternion=None):
     return {"theta": float(np.max(np.abs(theta))), "omega": float(np.max(np.abs(omega)))}
 
 
-def attitude_signals(log):
-    """The peak-attitude keywords of :func:`run_metrics` from a run's log (``RunLog``):
-    3D ``quaternion`` (when the log has one), else 2D ``theta`` and ``omega``."""
-    if getattr(log, "quaternion", None) is not None:
-        return {"quaternion": log.quaternion}
-    return {"theta": log.attitude, "omega": log.omega}
-
-
 def run_metrics(t, p, p_d, u, axes, step_target=None, u_command=None, theta=None, omega=None,
                 quaternion=None):
     """All metrics of one run as the JSON/table dictionary.

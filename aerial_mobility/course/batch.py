@@ -206,9 +206,7 @@ def _loop(run, loop, steps, keep_log):
             diverged_step[i] = k
             per_copy.append(None)
         else:
-            per_copy.append(metrics.run_metrics(log.t, log.p, log.ref.p, log.u, axes,
-                                                run.trajectory.step_target, log.u_cmd,
-                                                **metrics.attitude_signals(log)))
+            per_copy.append(log.metrics(axes, run.trajectory.step_target))
     if keep_log:
         return diverged_step, per_copy, dict(p=p, u=u, u_cmd=u_cmd)
     return diverged_step, per_copy, {}

@@ -180,9 +180,7 @@ def execute(run, seed=DEFAULT_SEED, noise=True):
     axes = AXES[run.vehicle]
     if log.diverged:
         return Result(run, log, null_metrics(axes))
-    m = metrics.run_metrics(log.t, log.p, log.ref.p, log.u, axes,
-                            run.trajectory.step_target, log.u_cmd, **metrics.attitude_signals(log))
-    return Result(run, log, m)
+    return Result(run, log, log.metrics(axes, run.trajectory.step_target))
 
 
 def execute_seeds(run, n_seeds, seed=DEFAULT_SEED, noise=True):

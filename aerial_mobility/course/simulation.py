@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import metrics
+
 
 # --------------------------------------------------------------- controllers
 def cascaded_2d(robot, ref, k):
@@ -55,6 +57,14 @@ class RunLog:
     quaternion: np.ndarray = None   # 3D: (N, 4)
     d_hat: np.ndarray = None   # 3D disturbance estimate (N, 3)
     diverged: str = None       # message, when the run stopped early
+
+    def metrics(self, axes, step_target=None):
+        """The run's metrics (:func:`aerial_mobility.metrics.run_metrics`) from this log;
+        the peak attitude from the quaternion in 3D, from theta and omega in 2D."""
+        attitude = ({"quaternion": self.quaternion} if self.quaternion is not None
+                    else {"theta": self.attitude, "omega": self.omega})
+        return metrics.run_metrics(self.t, self.p, self.ref.p, self.u, axes, step_target,
+                                   self.u_cmd, **attitude)
 
 
 def sample_reference(trajectory, disturbance, t):
