@@ -35,6 +35,11 @@ class _PinnedPackage:
 if str(ROOT) not in sys.path[:1]:
     sys.path.insert(0, str(ROOT))
 sys.meta_path.insert(0, _PinnedPackage)
+if os.environ.get("AM_SANDBOX"):          # under the grader: the student's modules are
+    import am_sandbox                     # proxies of a worker process (see the grader)
+    am_sandbox.install()
+else:
+    am_sandbox = None
 
 
 def run_script(script, *args, cwd, timeout=300):
@@ -149,6 +154,39 @@ def pytest_collection_finish(session):
     _send(session.config, collected=graded)
 
 
+def pytest_runtest_setup(item):
+    if am_sandbox is not None:
+        am_sandbox.new_scope()            # callbacks only for objects this test makes
+
+
+@pytest.fixture
+def solver_calls(monkeypatch):
+    """``solver_calls("control.lqr", ...)`` -> a function returning how many top-level calls
+    of these library functions the student's code made since (the worker counts them when
+    graded; here they are patched with monkeypatch)."""
+    def start(*names):
+        if am_sandbox is not None:
+            return am_sandbox.count_calls(names)
+        import importlib
+        calls, depth = [], [0]
+        for dotted in names:
+            module_name, _, attr = dotted.rpartition(".")
+            module = importlib.import_module(module_name)
+            real = getattr(module, attr)
+
+            def counted(*args, _real=real, **kwargs):
+                if depth[0] == 0:                  # control.lqr calls scipy's solver inside
+                    calls.append(1)
+                depth[0] += 1
+                try:
+                    return _real(*args, **kwargs)
+                finally:
+                    depth[0] -= 1
+            monkeypatch.setattr(module, attr, counted)
+        return lambda: len(calls)
+    return start
+
+
 def _alarm(signum, frame):
     raise TestTimeLimit("time limit reached")
 
@@ -216,6 +254,9 @@ def pytest_sessionfinish(session):
     """For the grader: where each module of the package was imported from."""
     modules = {name: getattr(module, "__file__", None) for name, module in list(sys.modules.items())
                if name == "aerial_mobility" or name.startswith("aerial_mobility.")}
+    if am_sandbox is not None:
+        _send(session.config, sandbox_notes=am_sandbox.notes())
+        am_sandbox.shutdown()
     _send(session.config, modules=modules, root=str(ROOT), done=True)
     channel = session.config.stash.get(_CHANNEL, None)
     if channel is not None:

@@ -104,37 +104,22 @@ def test_lqr_gain_equals_an_independent_riccati_solution():
 
 
 @pytest.mark.A3(weight=0.5)
-def test_lqr_gain_is_computed_once_per_weights(monkeypatch):
+def test_lqr_gain_is_computed_once_per_weights(solver_calls):
     """No Riccati solve per step (control.lqr or scipy's solver): only when Q, R change."""
-    import control
-    calls, depth = [], [0]
-
-    def counted(real):
-        def solve(*args, **kwargs):
-            if depth[0] == 0:                      # control.lqr calls scipy's solver inside
-                calls.append(1)
-            depth[0] += 1
-            try:
-                return real(*args, **kwargs)
-            finally:
-                depth[0] -= 1
-        return solve
-    monkeypatch.setattr(control, "lqr", counted(control.lqr))
-    monkeypatch.setattr(scipy.linalg, "solve_continuous_are",
-                        counted(scipy.linalg.solve_continuous_are))
+    count = solver_calls("control.lqr", "scipy.linalg.solve_continuous_are")
     r = quiet(Quadrotor_2D())
     r.linear_control(np.ones(2))                    # the first call may solve
-    solves = len(calls)
+    solves = count()
     for k in range(100):                            # the state moves, the weights do not
         r.p, r.theta = np.array([0.01 * k, 0.0]), 0.001 * k
         r.linear_control(np.ones(2))
-    assert len(calls) == solves
+    assert count() == solves
     r.R_lqr = [2.0, 0.01]
     r.linear_control(np.ones(2))
-    solves = len(calls)
+    solves = count()
     r.linear_control(np.ones(2))
     r.linear_control(np.ones(2))
-    assert len(calls) == solves
+    assert count() == solves
 
 
 @pytest.mark.parametrize("name, value, reason", [

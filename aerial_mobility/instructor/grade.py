@@ -1,7 +1,7 @@
 """Grade a submission: the instructor's tests on the student's code, weighted per problem.
 
     python -m aerial_mobility.instructor.grade [SUBMISSION] [--hidden [PATH]]
-        [--json PATH] [--gradescope PATH] [--user NAME | --as-root]
+        [--json PATH] [--gradescope PATH] [--unisolated]
 
 SUBMISSION is a student project (or just its files, as Gradescope lays an upload out);
 only the files that hold the student's functions are taken from it. They are graded in a
@@ -19,6 +19,7 @@ import pwd
 import select
 import shutil
 import signal
+import stat
 import subprocess
 import sys
 import tempfile
@@ -26,14 +27,16 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from . import release
+from . import release, sandbox
 from .points import POINTS, PUBLIC_POINTS
 
 ROOT = release.ROOT
 HIDDEN_TESTS = ROOT / "aerial_mobility" / "instructor" / "hidden_tests"
 REFERENCE_NAME = "am_reference"
 DEFAULT_TIME_LIMIT = 1800.0        # the whole grade (each test has its own limit too)
-UNPRIVILEGED_USER = "nobody"
+WORKER_MEMORY = 4 << 30            # bytes of address space for one worker
+WORKER_PROCESSES = 64              # processes (and threads) of the grade's uid
+WORKER_FILE_SIZE = 64 << 20        # bytes of one file the student's code writes
 
 
 class GradeError(Exception):
@@ -50,19 +53,54 @@ def student_files(root=ROOT):
 
 
 # ----------------------------------------------------------------- the copy
+MAX_FILE = 1 << 20                 # bytes of one submitted file
+
+
+def _refuse_special(path, submission):
+    """A symlink, device, FIFO or directory where a file should be: one line naming it."""
+    try:
+        info = os.lstat(path)
+    except FileNotFoundError:
+        return False
+    kind = ("a symbolic link" if stat.S_ISLNK(info.st_mode) else "a directory"
+            if stat.S_ISDIR(info.st_mode) else None if stat.S_ISREG(info.st_mode)
+            else "a device, FIFO or socket")
+    if kind:
+        raise GradeError(f"{path.relative_to(submission)} in the submission is {kind}, not "
+                         "a regular file: refused")
+    return True
+
+
 def find_submitted(submission, rel):
     """The submitted file for ``rel`` ('aerial_mobility/quadrotor.py'), or None.
 
     Looks for SUBMISSION/rel, then for one file of that name (under an 'aerial_mobility'
-    folder or anywhere) in the upload, as Gradescope keeps a student's folders.
+    folder or anywhere) in the upload, as Gradescope keeps a student's folders. Symbolic
+    links are never followed: one named like a student file (or its folder) is refused.
     """
     direct = submission / rel
-    if direct.is_file():
+    for parent in list(reversed(Path(rel).parents))[1:]:
+        if (submission / parent).is_symlink():
+            raise GradeError(f"{parent} in the submission is a symbolic link, not a "
+                             "directory: refused")
+    if _refuse_special(direct, submission):
         return direct
     name = Path(rel).name
-    candidates = [p for p in sorted(submission.rglob(name)) if p.is_file()
-                  and "__pycache__" not in p.parts and "instructor" not in p.parts
-                  and "tests" not in p.relative_to(submission).parts]
+    candidates = []
+    for folder, dirs, files in os.walk(submission, followlinks=False):
+        here = Path(folder)
+        skip = {"__pycache__", release.INSTRUCTOR_DIR, ".git"}
+        if here == submission:
+            skip.add("tests")
+        for d in dirs:
+            if d == "aerial_mobility" and (here / d).is_symlink():
+                raise GradeError(f"{(here / d).relative_to(submission)} in the submission is "
+                                 "a symbolic link, not a directory: refused")
+        dirs[:] = [d for d in dirs if d not in skip and not (here / d).is_symlink()]
+        if name in files or name in dirs:
+            if _refuse_special(here / name, submission):
+                candidates.append(here / name)
+    candidates.sort()
     in_package = [p for p in candidates if p.parent.name == "aerial_mobility"]
     for group in (in_package, candidates):
         if len(group) == 1:
@@ -74,7 +112,26 @@ def find_submitted(submission, rel):
     return None
 
 
-SITECUSTOMIZE = '''"""Grading: every aerial_mobility module comes from the graded copy."""
+def read_submitted(path, submission):
+    """The bytes of one submitted file: a regular file (never through a link), size-limited."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+    except OSError as exc:
+        raise GradeError(f"{path.relative_to(submission)} in the submission cannot be read "
+                         f"({exc.strerror}): refused") from None
+    with os.fdopen(fd, "rb") as f:
+        if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
+            raise GradeError(f"{path.relative_to(submission)} in the submission is not a "
+                             "regular file: refused")
+        data = f.read(MAX_FILE + 1)
+    if len(data) > MAX_FILE:
+        raise GradeError(f"{path.relative_to(submission)} in the submission is larger than "
+                         f"{MAX_FILE // 1024} KiB: refused")
+    return data
+
+
+SITECUSTOMIZE = '''"""Grading: every aerial_mobility module comes from the graded copy; the student's
+modules are proxies of a worker process (am_sandbox)."""
 import importlib.machinery, sys
 _ROOT = {root!r}
 class _Pinned:
@@ -89,6 +146,8 @@ class _Pinned:
             raise ModuleNotFoundError("No module named %r in %s" % (fullname, _ROOT), name=fullname)
         return spec
 sys.meta_path.insert(0, _Pinned)
+import am_sandbox
+am_sandbox.install()
 '''
 
 
@@ -98,103 +157,39 @@ def _copy_tree(src, dst):
 
 
 def build_copy(top, submission, hidden):
-    """Lay out the throw-away copy under ``top``; returns (project dir, notes)."""
-    project = top / "project"
-    release.write_release(project)
-    notes = []
+    """Lay out the grade under ``top`` (root's or the grader's, 0700): ``trusted/``, the
+    copy the tests run in (the release with its stubs where the student's files go, the
+    hidden tests, the reference, the proxies), and ``jail/``, the worker's (the release's
+    package with the student's files, a private tmp). Returns (project, jail, notes)."""
+    texts, notes = {}, []
     for rel in student_files():
         found = find_submitted(submission, rel)
         if found is None:
             notes.append(f"{rel} not found in the submission: its problems are graded as "
                          "not implemented")
             continue
-        shutil.copyfile(found, project / rel)
+        texts[rel] = read_submitted(found, submission)
+    trusted = top / "trusted"
+    project = trusted / "project"
+    release.write_release(project)
     if hidden is not None:
         shutil.copytree(hidden, project / "tests" / "hidden",
                         ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
-        reference = top / "reference" / REFERENCE_NAME
-        _copy_tree(ROOT / "aerial_mobility", reference)
-    pin = top / "pin"
+        _copy_tree(ROOT / "aerial_mobility", trusted / "reference" / REFERENCE_NAME)
+    pin = trusted / "pin"
     pin.mkdir()
     (pin / "sitecustomize.py").write_text(SITECUSTOMIZE.format(root=str(project)))
+    shutil.copyfile(Path(__file__).with_name("sandbox.py"), pin / "am_sandbox.py")
     for name in ("home", "tmp"):
-        (top / name).mkdir()
-    return project, notes
-
-
-# ------------------------------------------------------------ who runs it
-def resolve_user(user, as_root):
-    """The (uid, gid, name) to run the graded tests as, or None (the grader's own user)."""
-    if as_root or os.geteuid() != 0:
-        if user and os.geteuid() != 0:
-            raise GradeError("--user needs the grader to run as root")
-        return None
-    name = user or UNPRIVILEGED_USER
-    try:
-        entry = pwd.getpwnam(name)
-    except KeyError:
-        raise GradeError(f"no user {name!r} to run the graded tests as (--user)") from None
-    if entry.pw_uid == 0:
-        raise GradeError(f"--user {name} is root; choose an unprivileged user")
-    return entry.pw_uid, entry.pw_gid, name
-
-
-def _reachable_tmp():
-    """A temporary directory whose ancestors everyone may traverse (for the switched user)."""
-    for candidate in (tempfile.gettempdir(), "/tmp", "/var/tmp"):
-        path = Path(candidate).resolve()
-        if path.is_dir() and all(p.stat().st_mode & 0o001 for p in [path, *path.parents]):
-            return str(path)
-    raise GradeError("no temporary directory the unprivileged user can reach")
-
-
-def drop_privileges(ids):
-    """A ``preexec_fn``: become the unprivileged user (after the new session is made)."""
-    def switch():
-        os.setgroups([])
-        os.setgid(ids[1])
-        os.setuid(ids[0])
-        os.umask(0o022)
-    return switch
-
-
-def hand_over(top, project, ids):
-    """Sources read-only for the graded user, HOME and TMPDIR its own."""
-    for path in [top, *top.rglob("*")]:
-        os.chown(path, 0, 0, follow_symlinks=False)
-        if not path.is_symlink():
-            path.chmod(0o755 if path.is_dir() else 0o644)
-    for name in ("home", "tmp"):
-        os.chown(top / name, ids[0], ids[1])
-        (top / name).chmod(0o700)
-
-
-def check_interpreter(ids, env):
-    """The unprivileged user must be able to run this Python with its packages."""
-    try:
-        proc = subprocess.run([sys.executable, "-c", "import numpy, scipy, control, pytest"],
-                              env=env, preexec_fn=drop_privileges(ids), capture_output=True,
-                              text=True, stdin=subprocess.DEVNULL, timeout=120, cwd="/")
-        failed = proc.returncode != 0
-        last = (proc.stderr.strip().splitlines() or ["exit status %d" % proc.returncode])[-1]
-    except OSError as exc:
-        failed, last = True, exc.strerror
-    if failed:
-        raise GradeError(f"the graded tests run as user {ids[2]!r}, who cannot run "
-                         f"{sys.executable} with its packages ({last}); install Python where "
-                         "that user can read it, pick another with --user, or grade with "
-                         "--as-root (graded code can then write wherever root can)")
-
-
-def unprivileged_python_works(user=UNPRIVILEGED_USER):
-    """Can ``user`` run this Python and its packages? (False when not root.)"""
-    if os.geteuid() != 0:
-        return False
-    try:
-        check_interpreter(resolve_user(user, False), {"PATH": os.environ.get("PATH", "")})
-    except GradeError:
-        return False
-    return True
+        (trusted / name).mkdir()
+    jail = top / "jail"
+    package = jail / "pkg" / "aerial_mobility"
+    package.mkdir(parents=True)
+    for path in (project / "aerial_mobility").glob("*.py"):
+        (package / path.name).write_bytes(texts.get(f"aerial_mobility/{path.name}",
+                                                    path.read_bytes()))
+    (jail / "tmp").mkdir()
+    return project, jail, notes
 
 
 # ---------------------------------------------------------------- running
@@ -260,21 +255,40 @@ def _read_channel(fd, proc, deadline):
     return data.decode("utf-8", "replace").splitlines(), timed_out
 
 
-def run_graded(project, top, hidden, ids, time_limit, test_time_limit=None):
-    """Run the graded pytest; returns (records, log tail, timed out)."""
+def sandbox_config(project, top, jail, uid, time_limit):
+    """The worker's settings (read by the test process, which starts the workers)."""
+    student = {Path(rel).name for rel in student_files()}
+    preload = sorted(p.stem for p in (project / "aerial_mobility").glob("*.py")
+                     if p.name not in student and p.name != "__init__.py")
+    isolated = uid is not None
+    limits = {"RLIMIT_AS": WORKER_MEMORY, "RLIMIT_NPROC": WORKER_PROCESSES,
+              "RLIMIT_FSIZE": WORKER_FILE_SIZE, "RLIMIT_CPU": int(time_limit) + 60,
+              "RLIMIT_NOFILE": 256, "RLIMIT_CORE": 0}
+    return {"jail": str(jail), "uid": uid if isolated else os.getuid(),
+            "gid": uid if isolated else os.getgid(), "isolated": isolated,
+            "limits": limits, "preload": preload,
+            "home": str(jail / "tmp"), "log": str(top / "trusted" / "worker.log"),
+            "sandbox_py": str(top / "trusted" / "pin" / "am_sandbox.py"),
+            "project": str(project), "reply_limit": time_limit}
+
+
+def run_graded(project, top, hidden, time_limit, test_time_limit=None):
+    """Run the graded pytest (the trusted test process); returns (records, log tail,
+    timed out). The student's code runs in the workers that process starts."""
     selection = " or ".join(marker(p) for p in POINTS)
     paths = ["tests"] + (["tests/hidden"] if hidden else [])
     read_fd, write_fd = os.pipe()
-    pythonpath = [str(project), str(top / "pin")] + ([str(top / "reference")] if hidden else [])
-    env = {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "HOME": str(top / "home"),
-           "TMPDIR": str(top / "tmp"), "PYTHONPATH": os.pathsep.join(pythonpath),
+    trusted = top / "trusted"
+    pythonpath = [str(project), str(trusted / "pin")] + (
+        [str(trusted / "reference")] if hidden else [])
+    env = {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "HOME": str(trusted / "home"),
+           "TMPDIR": str(trusted / "tmp"), "PYTHONPATH": os.pathsep.join(pythonpath),
            "MPLBACKEND": "Agg", "PYTHONDONTWRITEBYTECODE": "1", "PYTHONHASHSEED": "0",
-           "LC_ALL": "C.UTF-8", "AM_GRADE_FD": str(write_fd)}
+           "LC_ALL": "C.UTF-8", "AM_GRADE_FD": str(write_fd),
+           sandbox.CONFIG_ENV: str(trusted / "sandbox.json")}
     if test_time_limit is not None:
         env["AM_GRADE_TEST_LIMIT"] = str(test_time_limit)
-    if ids is not None:
-        check_interpreter(ids, {k: v for k, v in env.items() if k != "AM_GRADE_FD"})
-    log_path = top / "pytest.log"
+    log_path = trusted / "pytest.log"
     holder = {}
     with open(log_path, "w") as log, _forwarding_signals(holder):
         try:
@@ -283,8 +297,7 @@ def run_graded(project, top, hidden, ids, time_limit, test_time_limit=None):
                  "--continue-on-collection-errors", "-o", "addopts=", "-m", selection,
                  "--rootdir", str(project), *paths],
                 cwd=project, env=env, stdin=subprocess.DEVNULL, stdout=log,
-                stderr=subprocess.STDOUT, pass_fds=(write_fd,), start_new_session=True,
-                preexec_fn=drop_privileges(ids) if ids is not None else None)
+                stderr=subprocess.STDOUT, pass_fds=(write_fd,), start_new_session=True)
         finally:
             os.close(write_fd)
         holder["proc"] = proc
@@ -379,9 +392,24 @@ def score(tests, hidden):
     return rows
 
 
-def grade(submission, hidden=None, user=None, as_root=False, time_limit=DEFAULT_TIME_LIMIT,
+def unisolated_note():
+    import pwd
+    try:
+        name = pwd.getpwuid(os.getuid()).pw_name
+    except KeyError:
+        name = str(os.getuid())
+    return (f"the student's code ran unisolated as the grader's user {name} (not root: no "
+            "user of its own, no jail, no network namespace)")
+
+
+def grade(submission, hidden=None, unisolated=False, time_limit=DEFAULT_TIME_LIMIT,
           test_time_limit=None):
-    """Grade ``submission``; ``hidden`` is the hidden tests' folder (or None). Returns a Grade."""
+    """Grade ``submission``; ``hidden`` is the hidden tests' folder (or None). Returns a Grade.
+
+    The tests run in a trusted test process; the student's code in workers of its own
+    (:mod:`aerial_mobility.instructor.sandbox`), as root under a fresh uid in a jail. Not
+    root, the grade needs ``unisolated=True`` and says so in its notes. Safe to run in
+    several processes at once (each grade has its own directory and uid)."""
     submission = Path(submission)
     if not submission.is_dir():
         raise GradeError(f"{submission} is not a directory")
@@ -390,15 +418,30 @@ def grade(submission, hidden=None, user=None, as_root=False, time_limit=DEFAULT_
         hidden = Path(hidden).resolve()
         if not hidden.is_dir() or not any(hidden.glob("test_*.py")):
             raise GradeError(f"{hidden} holds no hidden tests (test_*.py)")
-    ids = resolve_user(user, as_root)
-    top = Path(tempfile.mkdtemp(prefix="am_grade_", dir=_reachable_tmp() if ids else None))
+    isolated = os.geteuid() == 0
+    if not isolated and not unisolated:
+        raise GradeError("not root: the student's code cannot run as a user of its own; "
+                         "grade as root, or pass --unisolated to let it run as the grader's "
+                         "own user")
+    top = Path(tempfile.mkdtemp(prefix="am_grade_"))
+    uid = None
     try:
-        project, notes = build_copy(top, submission, hidden)
-        if ids is not None:
-            hand_over(top, project, ids)
-        records, tail, timed_out = run_graded(project, top, hidden is not None, ids, time_limit,
+        project, jail, notes = build_copy(top, submission, hidden)
+        if isolated:
+            uid = sandbox.allocate_uid()
+            for path in [jail, *jail.rglob("*")]:
+                path.chmod(0o755 if path.is_dir() else 0o644)
+            os.chown(jail / "tmp", uid, uid)
+            (jail / "tmp").chmod(0o700)
+        else:
+            notes.insert(0, unisolated_note())
+        config = sandbox_config(project, top, jail, uid, time_limit)
+        (top / "trusted" / "sandbox.json").write_text(json.dumps(config))
+        records, tail, timed_out = run_graded(project, top, hidden is not None, time_limit,
                                               test_time_limit)
         tests, finished = collect_results(records, project, hidden is not None, tail, timed_out)
+        for r in records:
+            notes += [n for n in r.get("sandbox_notes", []) if isinstance(n, str)]
         if not finished and not timed_out:
             notes.append("the test process ended before its end (a crash?): tests without "
                          "a result count as failed")
@@ -406,6 +449,12 @@ def grade(submission, hidden=None, user=None, as_root=False, time_limit=DEFAULT_
             notes.append(f"the grade stopped at its time limit of {time_limit:g} s")
         return Grade(tests, score(tests, hidden is not None), hidden is not None, notes)
     finally:
+        if uid is not None:
+            try:
+                sandbox.kill_uid(uid)
+                sandbox.remove_files_of(uid)
+            finally:
+                sandbox.release_uid(uid)
         shutil.rmtree(top, ignore_errors=True)
 
 
@@ -476,10 +525,10 @@ def main(argv=None):
     parser.add_argument("--json", metavar="PATH", help="also write the grade as JSON")
     parser.add_argument("--gradescope", metavar="PATH",
                         help="also write Gradescope's results.json format")
-    parser.add_argument("--user", help=f"as root, run the graded tests as this user "
-                                       f"(default {UNPRIVILEGED_USER})")
-    parser.add_argument("--as-root", action="store_true",
-                        help="as root, do not switch user (graded code can write anywhere)")
+    parser.add_argument("--unisolated", action="store_true",
+                        help="not root: let the student's code run as the grader's own user "
+                             "(said in the results); as root the code always runs isolated")
+    parser.add_argument("--as-root", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--time-limit", type=float, default=DEFAULT_TIME_LIMIT,
                         help="seconds for the whole grade (default %(default)g)")
     parser.add_argument("--test-time-limit", type=float, metavar="S",
@@ -494,7 +543,7 @@ def main(argv=None):
         if not args.time_limit > 0 or not (args.test_time_limit is None
                                             or args.test_time_limit > 0):
             raise GradeError("--time-limit and --test-time-limit must be positive")
-        result = grade(args.submission, args.hidden, args.user, args.as_root, args.time_limit,
+        result = grade(args.submission, args.hidden, args.unisolated, args.time_limit,
                        args.test_time_limit)
     except (GradeError, release.ReleaseError) as exc:   # e.g. run from an installed copy
         print(f"grade: error: {exc}", file=sys.stderr)
