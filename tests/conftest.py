@@ -159,6 +159,13 @@ def pytest_runtest_setup(item):
         am_sandbox.new_scope()            # callbacks only for objects this test makes
 
 
+def pytest_runtest_teardown(item):
+    if am_sandbox is not None and os.environ.get("AM_SANDBOX_STATS"):
+        with open(os.environ["AM_SANDBOX_STATS"], "a") as f:
+            print(f"{item.nodeid}: {dict(am_sandbox.STATS)}", file=f)
+        am_sandbox.STATS.clear()
+
+
 @pytest.fixture
 def solver_calls(monkeypatch):
     """``solver_calls("control.lqr", ...)`` -> a function returning how many top-level calls

@@ -455,7 +455,10 @@ def grade(submission, hidden=None, unisolated=False, time_limit=DEFAULT_TIME_LIM
                 sandbox.remove_files_of(uid)
             finally:
                 sandbox.release_uid(uid)
-        shutil.rmtree(top, ignore_errors=True)
+        if os.environ.get("AM_GRADE_KEEP"):           # debugging the grader: keep its files
+            print(f"grade: kept {top}", file=sys.stderr)
+        else:
+            shutil.rmtree(top, ignore_errors=True)
 
 
 # ---------------------------------------------------------------- output

@@ -131,9 +131,10 @@ def encode_array(a):
     if kind not in DTYPES:
         raise TypeError(f"an array of dtype {a.dtype} cannot be passed (numbers and "
                         "booleans only)")
-    a = np.ascontiguousarray(a, dtype=DTYPES[kind])
-    return {"__a": DTYPES[kind], "s": list(a.shape),
-            "d": base64.b64encode(a.tobytes()).decode("ascii")}
+    dtype = DTYPES[kind]
+    if a.dtype.str != dtype or not a.flags.c_contiguous:
+        a = np.ascontiguousarray(a, dtype=dtype)
+    return {"__a": dtype, "s": list(a.shape), "d": base64.b64encode(a.data).decode("ascii")}
 
 
 def decode_array(v):
@@ -165,6 +166,47 @@ def _scalar(x):
     return value
 
 
+_BIT_GENERATORS = {c.__name__: c for c in (np.random.PCG64, np.random.PCG64DXSM,
+                                            np.random.SFC64)}     # states of plain ints
+
+
+def _encode_state(state):
+    """A bit generator's state (a dict of names, ints and small int arrays) as JSON."""
+    if isinstance(state, dict):
+        return {"__d": [[str(k), _encode_state(v)] for k, v in state.items()]}
+    if isinstance(state, (int, np.integer)):
+        return {"__bi": str(int(state))}
+    if isinstance(state, str):
+        return state
+    raise TypeError("a bit generator state of unknown kind")
+
+
+def _decode_state(v, depth=0):
+    if depth > 6:
+        raise ProtocolError("a malformed generator state")
+    if isinstance(v, str):
+        return v
+    if isinstance(v, dict) and "__bi" in v and isinstance(v["__bi"], str) and \
+            len(v["__bi"]) < 80 and v["__bi"].lstrip("-").isdigit():
+        return int(v["__bi"])
+    if isinstance(v, dict) and isinstance(v.get("__d"), list):
+        return {str(k): _decode_state(x, depth + 1) for k, x in v["__d"]}
+    raise ProtocolError("a malformed generator state")
+
+
+def decode_generator(v):
+    """A numpy Generator with this state (numpy's own bit generators only)."""
+    state = _decode_state(v.get("__g"))
+    if not isinstance(state, dict) or state.get("bit_generator") not in _BIT_GENERATORS:
+        raise ProtocolError("a generator of unknown kind")
+    bits = _BIT_GENERATORS[state["bit_generator"]]()
+    try:
+        bits.state = state
+    except (TypeError, ValueError, KeyError) as exc:
+        raise ProtocolError(f"a malformed generator state ({exc})") from None
+    return np.random.Generator(bits)
+
+
 class Encoded:
     """A value encoded already (sent as it is)."""
     __slots__ = ("value",)
@@ -180,12 +222,12 @@ class Codec:
         if depth > MAX_DEPTH:
             raise ValueError("a value nested too deeply")
         t = type(x)
+        if t is float or t is int or t is bool or t is str or x is None:
+            return x
+        if t is np.ndarray:
+            return encode_array(x)
         if t is Encoded:
             return x.value
-        if x is None or t is bool or t is str:
-            return x
-        if t is int or t is float:
-            return x
         if t is list:
             return [self.encode(v, depth + 1) for v in x]
         if t is tuple:
@@ -232,6 +274,8 @@ class Codec:
                     raise ProtocolError("a dict key of unknown kind")
                 out[key] = self.decode(pair[1], depth + 1)
             return out
+        if "__g" in v:
+            return decode_generator(v)
         if "__s" in v:
             kind, value = v["__s"], v.get("v")
             if kind == "b" and type(value) is bool:
@@ -292,6 +336,10 @@ class Worker(Codec):
         self.invalid_value = invalid_value
         self.counters = {}
         self.classes = {}
+        self.layouts, self.layout_names = {}, {}
+        validation = sys.modules.get("aerial_mobility.validation")
+        self.gain_types = tuple(getattr(validation, n) for n in ("Gain", "Horizon")
+                                if hasattr(validation, n))
 
     # -- values
     def handle(self, obj):
@@ -310,10 +358,12 @@ class Worker(Codec):
         h = self.handle(cls)
         self.persistent.add(h)
         methods = sorted({name for klass in cls.__mro__[:-1] for name, value in
-                          vars(klass).items() if isinstance(value, types.FunctionType)
-                          and not name.startswith("__")})
+                          vars(klass).items() if not name.startswith("__") and callable(value)
+                          and not isinstance(value, (type, staticmethod, classmethod))})
+        names = sorted({str(n) for klass in cls.__mro__ for n in vars(klass)})
         desc = {"__h": h, "k": "class", "n": str(cls.__name__), "m": str(cls.__module__),
-                "q": str(cls.__qualname__), "fn": methods}
+                "q": str(cls.__qualname__), "fn": methods, "all": names,
+                "ga": any("__getattr__" in vars(k) for k in cls.__mro__)}
         self.classes[id(cls)] = (cls, desc)
         return desc
 
@@ -327,16 +377,47 @@ class Worker(Codec):
             attributes = None
         if type(attributes) is not dict or cls.__getattribute__ is not object.__getattribute__:
             return {"ok": False}
-        descriptors = self.data_descriptors(cls)
+        descriptors, gains, plain_set = self.layout(cls)
         values = {}
+        encode = self.encode
         for name, value in list(attributes.items()):
-            if type(name) is str and not name.startswith("__") and name not in descriptors:
+            if type(name) is str and name not in descriptors and not name.startswith("__"):
                 try:
-                    values[name] = Encoded(self.encode(value))
+                    values[name] = Encoded(encode(value))
                 except Exception:
                     pass
-        return {"ok": True, "raw": values, "ps": cls.__setattr__ is object.__setattr__,
-                "dd": sorted(descriptors)}
+        for name, slot in gains.items():             # the release's validated gains: their
+            if slot in attributes:                   # value is a plain attribute
+                try:
+                    values[name] = Encoded(encode(attributes[slot]))
+                except Exception:
+                    pass
+        return {"ok": True, "raw": values, "ps": plain_set, "dd": self.layout_names[cls]}
+
+    def layout(self, cls):
+        """(data descriptor names, {gain name: slot}, plain setattr?) of a class, cached
+        (a class changed later by the student's code only misleads the student's grade)."""
+        known = self.layouts.get(cls)
+        if known is None:
+            descriptors = self.data_descriptors(cls)
+            gains = {n: self.gain_slot(cls, n) for n in descriptors}
+            known = self.layouts[cls] = (frozenset(descriptors),
+                                         {n: g for n, g in gains.items() if g is not None},
+                                         cls.__setattr__ is object.__setattr__)
+            self.layout_names[cls] = sorted(descriptors)
+        return known
+
+    def gain_slot(self, cls, name):
+        """The instance attribute behind a ``validation.Gain`` (the release's, as loaded
+        before the student's code), or None."""
+        for klass in cls.__mro__:
+            if name in vars(klass):
+                descriptor = vars(klass)[name]
+                if type(descriptor) in self.gain_types and \
+                        type(getattr(descriptor, "slot", None)) is str:
+                    return descriptor.slot
+                return None
+        return None
 
     def data_descriptors(self, cls):
         return {name for klass in cls.__mro__ for name, value in vars(klass).items()
@@ -349,6 +430,12 @@ class Worker(Codec):
             obj = self.objects[h]
             value = self.decode(value)
             cls = type(obj)
+            if isinstance(value, np.random.Generator):
+                current = getattr(obj, name, None)
+                if type(current) is np.random.Generator and \
+                        type(current.bit_generator) is type(value.bit_generator):
+                    current.bit_generator.state = value.bit_generator.state   # same object
+                    continue
             if cls.__setattr__ is object.__setattr__ and name not in self.data_descriptors(cls):
                 object.__getattribute__(obj, "__dict__")[name] = value
             else:
@@ -356,6 +443,8 @@ class Worker(Codec):
 
     def encode_other(self, x, depth):
         cls = type(x)
+        if cls is np.random.Generator and type(x.bit_generator) in _BIT_GENERATORS.values():
+            return {"__g": _encode_state(x.bit_generator.state)}
         if dataclasses.is_dataclass(x) and not isinstance(x, type) \
                 and str(cls.__module__).startswith("aerial_mobility."):
             try:
@@ -441,11 +530,16 @@ class Worker(Codec):
             return self.decode(message.get("r"))
 
     def serve(self, message):
+        try:
+            self.apply_sets(message.get("sets"))
+        except ProtocolError:
+            raise
+        except BaseException as exc:
+            return {"id": message["id"], "e": describe_error(exc, self.plain_types)}
         for h in message.get("rel", ()):
             if h in self.objects and h not in self.persistent:
                 self.handles.pop(id(self.objects.pop(h)), None)
         try:
-            self.apply_sets(message.get("sets"))
             settings = message.get("np")
             if settings:
                 with np.errstate(**{k: v for k, v in settings.items() if k in
@@ -454,11 +548,34 @@ class Worker(Codec):
                     result = self.operate(message)
             else:
                 result = self.operate(message)
-            return {"id": message["id"], "r": self.encode(result)}
+            reply = {"id": message["id"], "r": self.encode(result)}
+            self.annotate(message, result, reply)
+            return reply
         except ProtocolError:
             raise
         except BaseException as exc:                  # SystemExit, KeyboardInterrupt too
             return {"id": message["id"], "e": describe_error(exc, self.plain_types)}
+
+    def annotate(self, message, result, reply):
+        """Save the test process a request: a call's answer carries the state of the
+        object called (or made) afterwards; a call of numpy's (``rng.normal``) with plain
+        arguments says that no student code ran ("pure")."""
+        op, obj = message["op"], None
+        if op == "callm":
+            obj = self.objects.get(message.get("h"))
+            if str(getattr(type(obj), "__module__", "")).startswith("numpy") and \
+                    _plain(message.get("a")) and _plain(message.get("k")):
+                reply["pure"] = True
+                return
+        elif op == "new":
+            obj = self.objects.get(result["hid"])
+        elif op == "call" and isinstance(self.objects.get(message.get("h")), type) and \
+                isinstance(result, self.objects[message["h"]]):
+            obj, reply["sto"] = result, "result"
+        if obj is not None and not isinstance(obj, (type, types.ModuleType)):
+            state = self.state(obj)
+            if state["ok"]:
+                reply["st"] = self.encode(state)
 
     def operate(self, m):
         op = m["op"]
@@ -472,6 +589,8 @@ class Worker(Codec):
             return None
         if op == "state":
             return self.state(self.decode({"__h": m.get("h")}))
+        if op == "spy":
+            return self.spy(m["names"])
         if op == "spyread":
             return len(getattr(self, "calls", []))
         target = self.decode({"__h": m.get("h")})
@@ -500,8 +619,6 @@ class Worker(Codec):
         if op == "new":
             return self.new(target, m["ov"], self.decode(m.get("ca", {"__d": []})),
                             m["tok"], args, kwargs)
-        if op == "spy":
-            return self.spy(m["names"])
         raise ProtocolError(f"no operation {op!r}")
 
     def new(self, base, overrides, attributes, token, args, kwargs):
@@ -530,9 +647,12 @@ class Worker(Codec):
             token = worker.tokens.get(id(self))
             if token is None:
                 raise RuntimeError(f"{name}: not an object the test made")
-            return worker.request({"op": "cb", "tok": token, "name": name,
-                                   "a": worker.encode(list(args)),
-                                   "k": worker.encode(dict(kwargs))})
+            message = {"op": "cb", "tok": token, "name": name,
+                       "a": worker.encode(list(args)), "k": worker.encode(dict(kwargs))}
+            state = worker.state(self)
+            if state["ok"]:
+                message["st"] = worker.encode(state)
+            return worker.request(message)
         overridden.__name__ = name
         return overridden
 
@@ -579,6 +699,17 @@ class CallableTestObject(TestObject):
         return worker.request({"op": "cb", "ref": object.__getattribute__(self, "_token"),
                                "name": "__call__", "a": worker.encode(list(args)),
                                "k": worker.encode(dict(kwargs))})
+
+
+def _plain(encoded):
+    """Does this encoded value hold only numbers, strings and arrays (no handle)?"""
+    if isinstance(encoded, list):
+        return all(_plain(v) for v in encoded)
+    if isinstance(encoded, dict):
+        if "__h" in encoded or "__o" in encoded or "__r" in encoded:
+            return False
+        return all(_plain(v) for v in encoded.values())
+    return True
 
 
 def _iter(obj):
@@ -796,6 +927,7 @@ class Client(Codec):
         self.strong = {}
         self.released = []
         self.pending = []                     # attribute writes not sent yet
+        self.lent = {}                        # (handle, name) -> a Generator read from a state
         self.epoch = 0                        # bumped whenever the worker may have run code
         self.allow_refs = True
         self.dead = None
@@ -823,6 +955,8 @@ class Client(Codec):
 
     # -- values
     def encode_other(self, x, depth):
+        if type(x) is np.random.Generator and type(x.bit_generator) in _BIT_GENERATORS.values():
+            return {"__g": _encode_state(x.bit_generator.state)}
         if isinstance(x, RemoteObject) or isinstance(x, RemoteFunction) or \
                 isinstance(x, ProxyMeta):
             return {"__h": handle_of(x)}
@@ -906,23 +1040,22 @@ class Client(Codec):
         raise StudentError(f"{name}: {message}{suffix}")
 
     # -- the loop
-    def request(self, op, **fields):
+    def request(self, op, target=None, **fields):
         if self.dead:
             raise WorkerError(self.dead)
         message = {"op": op, "id": self.next_id, **fields}
         self.next_id += 1
-        if op != "state":
-            self.epoch += 1
+        key = f"{op}:{fields.get('name')}" if op == "getattr" else op
+        STATS[key] = STATS.get(key, 0) + 1
         if self.released:
             message["rel"], self.released = self.released, []
-        if self.pending:
-            message["sets"], self.pending = self.pending, []
+        self.flush(message)
         settings = np.geterr()
         if settings != _DEFAULT_ERR:
             message["np"] = settings
         try:
             self.channel.send(message)
-            ok, value = self.wait(message["id"], op)
+            ok, value = self.wait(message["id"], op, target)
         except (ProtocolError, EOFError, TimeoutError, OSError) as exc:
             self.kill(f"the student's process failed: {exc}")
             raise WorkerError(self.dead) from None
@@ -933,22 +1066,40 @@ class Client(Codec):
             raise value
         return value
 
-    def wait(self, ident, op):
+    def flush(self, message):
+        """Queued attribute writes (and the state of lent generators) go with ``message``."""
+        for (h, name), generator in self.lent.items():
+            self.pending.append([h, name, {"__g": _encode_state(generator.bit_generator.state)}])
+        self.lent.clear()
+        if self.pending:
+            message["sets"], self.pending = self.pending, []
+
+    def wait(self, ident, op, target=None):
         """``(True, value)`` or ``(False, exception to raise)`` for the answer to ``ident``,
         serving the worker's callbacks meanwhile."""
         while True:
             message = self.channel.recv(timeout=self.reply_limit)
             if "op" in message:
+                STATS["callback"] = STATS.get("callback", 0) + 1
                 self.epoch += 1
+                if "st" in message:
+                    _install(_STATE["tokens"].get(message.get("tok")), self,
+                             self.decode(message["st"]))
                 reply = self.callback(message)
-                if self.pending:
-                    reply["sets"], self.pending = self.pending, []
+                self.flush(reply)
                 self.channel.send(reply)
                 continue
             if message["id"] != ident:
                 raise ProtocolError("an answer out of turn")
-            if op != "state":
+            if op != "state" and not message.get("pure"):
                 self.epoch += 1
+            if "st" in message and "e" not in message:
+                state = self.decode(message["st"])
+                if message.get("sto") == "result":
+                    value = self.decode(message.get("r"))
+                    _install(value, self, state)
+                    return True, value
+                _install(target, self, state)
             if "e" in message:
                 try:
                     self.raise_error(message["e"])
@@ -1003,6 +1154,7 @@ def _refused(ident):
                                "msg": "callback refused (not an object of this test)"}}
 
 
+STATS = {}          # requests by kind (sent by this test process)
 _DEFAULT_ERR = {"divide": "warn", "over": "warn", "under": "ignore", "invalid": "warn"}
 
 
@@ -1089,7 +1241,15 @@ class RemoteObject:
             return RemoteMethod(self, name)
         state = _state(self)
         if state is not None and name in state["raw"]:
-            return _fresh(state["raw"][name])
+            value = state["raw"][name]
+            if type(value) is np.random.Generator:     # lent: its state goes back before
+                c = client()                           # the worker runs again
+                c.lent[(handle_of(self), name)] = value
+                return value
+            return _fresh(value)
+        known = getattr(cls, "_am_names", None)
+        if state is not None and known is not None and name not in known:
+            raise AttributeError(f"{cls.__qualname__!r} object has no attribute {name!r}")
         return _call(self, "getattr", name=name)
 
     def __setattr__(self, name, value):
@@ -1159,6 +1319,13 @@ class RemoteObject:
             pass
 
 
+def _install(proxy, c, state):
+    if isinstance(proxy, RemoteObject) and isinstance(state, dict) and \
+            state.get("ok") is True and isinstance(state.get("raw"), dict) and \
+            isinstance(state.get("dd"), list):
+        proxy.__dict__["_am_snap"] = (c, c.epoch, state)
+
+
 def _state(proxy):
     """The proxy's plain attributes as the worker last had them (fetched again whenever
     the worker may have run code since), or None."""
@@ -1166,10 +1333,13 @@ def _state(proxy):
     snap = proxy.__dict__.get("_am_snap")
     if snap is not None and snap[0] is c and snap[1] == c.epoch:
         return snap[2]
+    if type(proxy).__dict__.get("_am_nostate"):
+        return None
     state = _call(proxy, "state")
     if not isinstance(state, dict) or state.get("ok") is not True or \
             not isinstance(state.get("raw"), dict) or not isinstance(state.get("dd"), list):
         state = None
+        type.__setattr__(type(proxy), "_am_nostate", True)
     proxy.__dict__["_am_snap"] = (c, c.epoch, state)
     return state
 
@@ -1218,7 +1388,8 @@ class RemoteMethod:
 
     def __call__(self, *args, **kwargs):
         c = client()
-        return _call(self.obj, "callm", name=self.name, **_args(c, args, kwargs))
+        return _call(self.obj, "callm", name=self.name, target=self.obj,
+                     **_args(c, args, kwargs))
 
     def __repr__(self):
         return f"<student method {type(self.obj).__qualname__}.{self.name}>"
@@ -1260,7 +1431,7 @@ class ProxyMeta(type):
         object.__setattr__(proxy, "_am_ov", frozenset(overrides))
         _STATE["tokens"][token] = proxy
         answer = c.request("new", h=h, ov=sorted(overrides), ca=c.encode(attributes),
-                           tok=token, **_args(c, args, kwargs))
+                           tok=token, target=proxy, **_args(c, args, kwargs))
         if not isinstance(answer, dict) or type(answer.get("hid")) is not int:
             raise ProtocolError("a malformed answer to new")
         _bind(proxy, c, answer["hid"])
@@ -1291,6 +1462,8 @@ def proxy_class(desc, owner):
     try:
         path = (str(desc["m"]), str(desc["q"]))
         name, methods = str(desc["n"]), frozenset(str(m) for m in desc.get("fn", []))
+        names = None if desc.get("ga") is not False or not isinstance(desc.get("all"), list) \
+            else frozenset(str(m) for m in desc["all"])
     except (KeyError, TypeError):
         raise ProtocolError("a malformed class") from None
     key = path
@@ -1301,6 +1474,7 @@ def proxy_class(desc, owner):
                          "__slots__": ()})
         _CLASSES[key] = cls
     type.__setattr__(cls, "_am_methods", methods)
+    type.__setattr__(cls, "_am_names", names)
     type.__setattr__(cls, "_am_owner", owner)
     type.__setattr__(cls, "_am_hid", desc["__h"])
     return cls
