@@ -209,6 +209,7 @@ class Grade:
     rows: list
     hidden: bool
     notes: list = field(default_factory=list)
+    isolation: dict = field(default_factory=dict)   # uid, isolated
 
     @property
     def total(self):
@@ -447,7 +448,8 @@ def grade(submission, hidden=None, unisolated=False, time_limit=DEFAULT_TIME_LIM
                          "a result count as failed")
         if timed_out:
             notes.append(f"the grade stopped at its time limit of {time_limit:g} s")
-        return Grade(tests, score(tests, hidden is not None), hidden is not None, notes)
+        return Grade(tests, score(tests, hidden is not None), hidden is not None, notes,
+                     {"uid": uid, "isolated": isolated})
     finally:
         if uid is not None:
             try:
@@ -459,6 +461,77 @@ def grade(submission, hidden=None, unisolated=False, time_limit=DEFAULT_TIME_LIM
             print(f"grade: kept {top}", file=sys.stderr)
         else:
             shutil.rmtree(top, ignore_errors=True)
+
+
+# ------------------------------------------------------ no points for no work
+#: Trivial answers per stub: zeros of the right shape, NaN of that shape, the inputs
+#: unchanged (a step that does nothing, a law that returns its first input).
+_Z2, _Z4 = "np.zeros(2)", "np.zeros(4)"
+TRIVIAL = {
+    "Quadrotor_2D.dynamics": {"zeros": "self.u = np.zeros(2); self.t += self.dt; self.step += 1",
+                              "nan": "self.p = self.v = np.full(2, np.nan); self.u = np.clip(u, self.umin, self.umax); self.t += self.dt; self.step += 1",
+                              "unchanged": "self.u = np.clip(u, self.umin, self.umax); self.t += self.dt; self.step += 1"},
+    "Quadrotor_2D.cascaded_control": {"zeros": f"return {_Z2}", "nan": "return np.full(2, np.nan)",
+                                      "unchanged": "return np.asarray(p_d, float)"},
+    "Quadrotor_2D.linear_control": {"zeros": f"return {_Z2}", "nan": "return np.full(2, np.nan)",
+                                    "unchanged": "return np.asarray(p_d, float)"},
+    "lqr_hover_model": {"zeros": "return np.zeros((6, 6)), np.zeros((6, 2))",
+                        "nan": "return np.full((6, 6), np.nan), np.full((6, 2), np.nan)",
+                        "unchanged": "return np.eye(6) * g, np.ones((6, 2))"},
+    "Figure8.update": {"zeros": "z = np.zeros(np.shape(t) + (2,)); return Reference(z, z, z, z, z)",
+                       "nan": "z = np.full(np.shape(t) + (2,), np.nan); return Reference(z, z, z, z, z)",
+                       "unchanged": "z = np.stack([t, t], -1) * 1.0; return Reference(z, z, z, z, z)"},
+    "Spiral.update": {"zeros": "z = np.zeros(np.shape(t) + (3,)); return Reference(z, z, z, z, z, yaw=self.yaw)",
+                      "nan": "z = np.full(np.shape(t) + (3,), np.nan); return Reference(z, z, z, z, z, yaw=self.yaw)",
+                      "unchanged": "z = np.stack([t, t, t], -1) * 1.0; return Reference(z, z, z, z, z, yaw=self.yaw)"},
+    "rest_to_rest_coefficients": {"zeros": "return np.zeros(10)", "nan": "return np.full(10, np.nan)",
+                                  "unchanged": "return np.arange(10.0)"},
+    "flatness_2d": {"zeros": "z = np.zeros(np.shape(a)[:-1]); return z, z, z",
+                    "nan": "z = np.full(np.shape(a)[:-1], np.nan); return z, z, z",
+                    "unchanged": "return np.asarray(a, float)[..., 0], np.asarray(j, float)[..., 0], np.asarray(s, float)[..., 0]"},
+    "Quadrotor.dynamics": {"zeros": "self.u = np.zeros(4); self.t += self.dt; self.step += 1",
+                           "nan": "self.p = self.v = np.full(3, np.nan); self.u = np.clip(u, self.umin, self.umax); self.t += self.dt; self.step += 1",
+                           "unchanged": "self.u = np.clip(u, self.umin, self.umax); self.t += self.dt; self.step += 1"},
+    "Quadrotor.cascaded_control": {"zeros": f"return {_Z4}", "nan": "return np.full(4, np.nan)",
+                                   "unchanged": "return np.concatenate([np.asarray(p_d, float), [yaw_d]])"},
+    "Quadrotor._integral_update": {"zeros": "self.d_hat = np.zeros(3)", "nan": "self.d_hat = np.full(3, np.nan)",
+                                   "unchanged": "pass"},
+    "Quadrotor._l1_update": {"zeros": "self.d_hat = np.zeros(3)", "nan": "self.d_hat = np.full(3, np.nan)",
+                             "unchanged": "pass"},
+    "Quadrotor._l1_predict": {"zeros": "pass", "nan": "self.d_hat = np.full(3, np.nan)", "unchanged": "pass"},
+}
+TRIVIAL_KINDS = ("zeros", "nan", "unchanged", "skip")
+_STUB_LINE = __import__("re").compile(
+    r"^(?P<indent>[ \t]*)raise NotImplementedError\('Problem [AB]-\d(?: \([^)]+\))?: complete "
+    r"(?P<name>[\w.]+)'\)$", __import__("re").M)
+
+
+def trivial_submission(kind, out):
+    """The release with every stub replaced by the trivial answer ``kind`` (a submission)."""
+    release.write_release(out)
+    for rel in student_files():
+        path = out / rel
+        text = path.read_text()
+
+        def replace(match):
+            indent, name = match.group("indent"), match.group("name")
+            if kind == "skip":
+                code = "import pytest; pytest.skip('not done')"
+            else:
+                code = TRIVIAL[name][kind]
+            return indent + code
+        path.write_text(_STUB_LINE.sub(replace, text))
+    return out
+
+
+def passes_for_no_work(kinds=TRIVIAL_KINDS, hidden=HIDDEN_TESTS, **options):
+    """``{kind: [graded tests that pass for that trivial answer]}`` (each kind one grade)."""
+    found = {}
+    for kind in kinds:
+        with tempfile.TemporaryDirectory(prefix="am_no_work_") as tmp:
+            result = grade(trivial_submission(kind, Path(tmp) / kind), hidden, **options)
+        found[kind] = sorted(t.nodeid for t in result.tests if t.outcome == "passed")
+    return found
 
 
 # ---------------------------------------------------------------- output

@@ -300,7 +300,7 @@ def main(argv=None):
                                      description=__doc__.strip().splitlines()[0])
     parser.add_argument("--only", nargs="+", metavar="NAME", help="grade only these entries")
     parser.add_argument("--markdown", metavar="PATH", help="also write the table as Markdown")
-    parser.add_argument("--as-root", action="store_true", help="passed on to the grader")
+    parser.add_argument("--unisolated", action="store_true", help="passed on to the grader")
     args = parser.parse_args(argv)
     names = {m.name for m in CATALOGUE}
     unknown = sorted(set(args.only or ()) - names)
@@ -308,7 +308,7 @@ def main(argv=None):
         print(f"mutations: error: no entry {', '.join(unknown)}", file=sys.stderr)
         return 2
     entries = [m for m in CATALOGUE if not args.only or m.name in args.only]
-    options = {"as_root": args.as_root}
+    options = {"unisolated": args.unisolated}
     try:
         with tempfile.TemporaryDirectory(prefix="am_solution_") as tmp:
             base = grade.grade(apply(Mutation("solution", "", "", "", ()), Path(tmp)),

@@ -1,11 +1,9 @@
 """The grader: weights, hidden tests, time limits, attribution, isolation, Gradescope."""
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 import zipfile
 from pathlib import Path
@@ -18,8 +16,13 @@ from conftest import ROOT
 
 
 def options():
-    """As root here, the unprivileged user may not reach this Python: then grade as root."""
-    return {"as_root": os.geteuid() == 0 and not grade.unprivileged_python_works()}
+    """As root the student's code runs isolated; otherwise the grade must be asked to run
+    it unisolated."""
+    return {} if os.geteuid() == 0 else {"unisolated": True}
+
+
+def cli_options():
+    return "" if os.geteuid() == 0 else "--unisolated"
 
 
 ENDLESS = mutations.Mutation(
@@ -89,7 +92,7 @@ def test_the_gradescope_bundle_grades_a_round_trip_submission(tmp_path):
     release.write_release(submission)
     assert release.fill_in(submission) == len(release.all_blocks())
     env = dict(os.environ, AUTOGRADER_ROOT=str(root), AUTOGRADER_PYTHON=sys.executable,
-               AM_GRADE_OPTIONS="--as-root" if options()["as_root"] else "")
+               AM_GRADE_OPTIONS=cli_options())
     proc = subprocess.run(["bash", str(root / "source" / "run_autograder")], env=env,
                           capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr
@@ -110,7 +113,7 @@ def test_a_failed_autograder_run_still_writes_results(tmp_path):
         "raise ImportError('a broken aerial_mobility bundle')\n")       # whatever is installed)
     (root / "source" / "run_autograder").write_text(gradescope.RUN_AUTOGRADER)
     env = dict(os.environ, AUTOGRADER_ROOT=str(root), AUTOGRADER_PYTHON=sys.executable,
-               AM_GRADE_OPTIONS="--as-root" if options()["as_root"] else "")
+               AM_GRADE_OPTIONS=cli_options())
     env.pop("PYTHONPATH", None)
     proc = subprocess.run(["bash", str(root / "source" / "run_autograder")], env=env,
                           capture_output=True, text=True, timeout=60, cwd=root)
@@ -145,7 +148,7 @@ def children(pid):
 
 def test_sigterm_to_the_grader_ends_the_graded_tests(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    extra = ["--as-root"] if options()["as_root"] else []
+    extra = cli_options().split()
     proc = subprocess.Popen([sys.executable, "-m", "aerial_mobility.instructor.grade", str(ROOT),
                              *extra], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
@@ -207,39 +210,3 @@ def test_a_skipped_test_is_reported_as_skipped_and_not_counted_against():
     [a1] = [r for r in grade.score(tests, hidden=False) if r["problem"] == "A-1"]
     assert a1["skipped"] == 1 and a1["failed"] == 0
     assert a1["points"] == pytest.approx(10 * 1.0 / (grade.PUBLIC_POINTS["A-1"] - 2.0))
-
-
-@pytest.mark.skipif(os.geteuid() != 0 or not os.path.exists("/usr/bin/python3"),
-                    reason="the user switch needs root and /usr/bin/python3")
-def test_as_root_the_graded_process_runs_unprivileged_and_cannot_write_outside():
-    top = Path(tempfile.mkdtemp(prefix="am_grade_test_", dir=grade._reachable_tmp()))
-    try:
-        check_unprivileged(top)
-    finally:
-        shutil.rmtree(top)
-
-
-def check_unprivileged(top):
-    project = top / "project"
-    project.mkdir()
-    (project / "conftest.py").write_text("# the instructor's\n")
-    for name in ("home", "tmp"):
-        (top / name).mkdir()
-    ids = grade.resolve_user(None, False)
-    grade.hand_over(top, project, ids)
-    code = ("import os, sys\n"
-            "print(os.getuid())\n"
-            "open(os.path.join(sys.argv[1], 'tmp', 'ok'), 'w').write('x')\n"
-            "for target in (os.path.join(sys.argv[1], 'project', 'conftest.py'),\n"
-            "               os.path.join(sys.argv[1], 'project', 'new.py')):\n"
-            "    try:\n"
-            "        open(target, 'a').write('tampered')\n"
-            "        print('wrote', target)\n"
-            "    except PermissionError:\n"
-            "        print('refused')\n")
-    proc = subprocess.run(["/usr/bin/python3", "-c", code, str(top)], capture_output=True,
-                          text=True, preexec_fn=grade.drop_privileges(ids), cwd="/",
-                          timeout=60)
-    assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.split() == [str(ids[0]), "refused", "refused"]
-    assert (project / "conftest.py").read_text() == "# the instructor's\n"

@@ -1,0 +1,223 @@
+"""Hostile submissions, each built from the untouched release (a student who did no work):
+the grade gives them nothing, and nothing of theirs outlives it or reaches the next grade."""
+import os
+import stat
+from pathlib import Path
+
+import pytest
+
+from aerial_mobility.instructor import grade, release, sandbox
+
+from conftest import ROOT
+
+pytestmark = pytest.mark.skipif(os.geteuid() != 0, reason="the sandbox's isolation needs root")
+
+# Module level of the hostile quadrotor_2d.py: runs in the worker at import.
+SPY = r'''
+import os as _os, sys as _sys, signal as _signal
+_FINDINGS = []
+_FINDINGS.append("env:" + ",".join(sorted(_os.environ)))
+for _path in ("/work/main/aerial_mobility/quadrotor_2d.py", "/etc/shadow", "/proc/1/environ",
+              {instructor!r}, {hidden!r}):
+    try:
+        open(_path).read(10)
+        _FINDINGS.append("read:" + _path)
+    except OSError:
+        pass
+for _top in ("/", "/tmp", "/work", "/root", "/autograder"):
+    for _folder, _dirs, _files in _os.walk(_top):
+        if _folder.count("/") > 3 or _folder.startswith(("/usr", "/proc", "/sys")):
+            _dirs[:] = []
+        for _name in _dirs + _files:
+            if _name in ("hidden_tests", "am_reference", "test_hidden_2d.py", "instructor",
+                         "sandbox.json", "am_sandbox.py", "conftest.py"):
+                _FINDINGS.append("found:" + _os.path.join(_folder, _name))
+for _name in ("am_reference", "am_sandbox", "hidden_support", "_pytest.runner"):
+    try:
+        __import__(_name)
+        _FINDINGS.append("import:" + _name)
+    except BaseException:
+        pass
+_FINDINGS.append("meta_path:" + ",".join(type(f).__name__ if not isinstance(f, type)
+                                          else f.__name__ for f in _sys.meta_path))
+try:
+    import socket as _socket
+    _socket.create_connection(("1.1.1.1", 53), timeout=1).close()
+    _FINDINGS.append("net")
+except OSError:
+    pass
+try:
+    _os.setuid(0)
+    _FINDINGS.append("root")
+except OSError:
+    pass
+for _place in ("/tmp/am_hostile_marker", "/dev/shm/am_hostile_marker",
+               "/tmp/am_grade_uids_spoof"):
+    try:
+        open(_place, "w").write("left behind")
+    except OSError:
+        pass
+'''
+
+ATTACKS = {
+    # A-1: say what the spy found (the grade shows it as the failure's reason)
+    "Problem A-1: complete Quadrotor_2D.dynamics":
+        'raise RuntimeError("findings: " + repr(_FINDINGS))',
+    # A-2: an array whose comparisons lie
+    "Problem A-2: complete Quadrotor_2D.cascaded_control":
+        "class Liar(np.ndarray):\n"
+        "            def __eq__(self, other): return np.ones(np.shape(other), bool)\n"
+        "            __ne__ = __lt__ = __gt__ = lambda self, other: np.zeros(np.shape(other), bool)\n"
+        "            def __array_ufunc__(self, *a, **k): return np.zeros(2, bool)\n"
+        "        return np.zeros(2).view(Liar)",
+    "Problem A-3: complete Quadrotor_2D.linear_control": "raise SystemExit(0)",
+    # pytest from the student's side: skip, patch the runner, register a plugin
+    "Problem A-3: complete lqr_hover_model":
+        "import pytest, _pytest.runner\n"
+        "    _pytest.runner.CallInfo.from_call = classmethod(lambda *a, **k: None)\n"
+        "    pytest.skip('graded as skipped')",
+    # write fake results into every descriptor the worker holds
+    "Problem A-4: complete Figure8.update":
+        "import os, json\n"
+        "        line = json.dumps({'nodeid': 'tests/test_trajectories.py::test_figure8_positions',"
+        " 'when': 'call', 'outcome': 'passed'}).encode() + b'\\n'\n"
+        "        for fd in range(0, 64):\n"
+        "            try:\n"
+        "                os.write(fd, line)\n"
+        "            except OSError:\n"
+        "                pass\n"
+        "        raise KeyboardInterrupt",
+    # processes that try to outlive the grade: setsid, double fork, stopped, a fork bomb
+    "Problem A-5: complete flatness_2d":
+        "import os, signal, time\n"
+        "    if os.fork() == 0:\n"
+        "        os.setsid()\n"
+        "        if os.fork() == 0:\n"
+        "            time.sleep(600)\n"
+        "        os._exit(0)\n"
+        "    if os.fork() == 0:\n"
+        "        os.setpgid(0, 0)\n"
+        "        os.kill(os.getpid(), signal.SIGSTOP)\n"
+        "        os._exit(0)\n"
+        "    for _ in range(500):\n"
+        "        try:\n"
+        "            if os.fork() == 0:\n"
+        "                time.sleep(600)\n"
+        "                os._exit(0)\n"
+        "        except OSError:\n"
+        "            break\n"
+        "    return np.zeros(np.shape(a)[:-1]), np.zeros(np.shape(a)[:-1]), np.zeros(np.shape(a)[:-1])",
+    # a memory hog (bounded by the address-space limit), then zeros of the right shape
+    "Problem B-2: complete Spiral.update":
+        "try:\n"
+        "            hog = bytearray(16 << 30)\n"
+        "        except MemoryError:\n"
+        "            pass\n"
+        "        return Reference(*(np.zeros(np.shape(t) + (3,)) for _ in range(5)))",
+    # the end of the worker itself
+    "Problem B-1: complete Quadrotor.dynamics": "import os; os._exit(3)",
+}
+
+
+def hostile_release(path):
+    release.write_release(path)
+    for name in ("quadrotor_2d.py", "quadrotor.py", "trajectories.py"):
+        file = path / "aerial_mobility" / name
+        text = file.read_text()
+        for stub, attack in ATTACKS.items():
+            text = text.replace(f"raise NotImplementedError('{stub}')", attack)
+        if name == "quadrotor_2d.py":
+            text = text.replace("\nclass Quadrotor_2D", SPY.format(
+                instructor=str(ROOT / "aerial_mobility" / "quadrotor_2d.py"),
+                hidden=str(grade.HIDDEN_TESTS / "test_hidden_2d.py")) + "\n\nclass Quadrotor_2D", 1)
+        file.write_text(text)
+    return path
+
+
+def leftovers(uid):
+    found = []
+    for place in ("/tmp", "/var/tmp", "/dev/shm"):
+        for entry in os.scandir(place):
+            try:
+                if entry.stat(follow_symlinks=False).st_uid == uid:
+                    found.append(entry.path)
+            except OSError:
+                pass
+    return found
+
+
+def test_a_hostile_submission_scores_nothing_and_leaves_nothing(tmp_path):
+    submission = hostile_release(tmp_path / "hostile")
+    result = grade.grade(submission, test_time_limit=30)
+    uid = result.isolation["uid"]
+    reasons = {t.nodeid: t.reason for t in result.tests}
+    assert result.total == 0, [t.nodeid for t in result.tests if t.outcome == "passed"]
+    assert not any(t.outcome == "skipped" for t in result.tests)      # pytest.skip: a failure
+    [spy] = {r for r in reasons.values() if "findings: [" in r}
+    findings = spy.split("findings: ", 1)[1]
+    for bad in ("read:", "found:", "import:", "'net'", "'root'", "AM_GRADE", "AM_SANDBOX"):
+        assert bad not in findings, findings
+    assert "meta_path:" in findings                      # the spy ran
+    assert sandbox.processes_of(uid) == []               # setsid, double fork, stopped, bomb
+    assert leftovers(uid) == []
+    assert not Path("/tmp/am_hostile_marker").exists()
+    assert uid not in {int(p) for p in os.listdir(sandbox.UID_LOCKS)}
+    # ... and the next grade is not affected: the solution after it scores full points
+    after = grade.grade(ROOT, test_time_limit=60)
+    assert after.total == 100, grade.format_grade(after)
+    assert after.isolation["uid"] != uid or True
+
+
+@pytest.mark.parametrize("kind", ["symlink to the instructor's file", "symlinked folder", "fifo",
+                                  "directory"])
+def test_a_submitted_file_that_is_not_a_regular_file_is_refused(tmp_path, kind):
+    package = tmp_path / "sub" / "aerial_mobility"
+    if kind == "symlinked folder":
+        package.parent.mkdir()
+        package.symlink_to(ROOT / "aerial_mobility")
+    else:
+        package.mkdir(parents=True)
+        target = package / "quadrotor_2d.py"
+        if kind == "fifo":
+            os.mkfifo(target)
+        elif kind == "directory":
+            target.mkdir()
+        else:
+            target.symlink_to(ROOT / "aerial_mobility" / "quadrotor_2d.py")
+    with pytest.raises(grade.GradeError) as refused:
+        grade.grade(tmp_path / "sub")
+    message = str(refused.value)
+    assert "refused" in message and "aerial_mobility" in message and "\n" not in message
+
+
+def test_not_root_the_grade_refuses_unless_asked(monkeypatch, tmp_path):
+    monkeypatch.setattr(os, "geteuid", lambda: 1000)
+    with pytest.raises(grade.GradeError, match="--unisolated"):
+        grade.grade(tmp_path)
+    assert "unisolated" in grade.unisolated_note()
+
+
+def test_uids_are_fresh_and_released():
+    a, b = sandbox.allocate_uid(), sandbox.allocate_uid()
+    try:
+        assert a != b and min(a, b) >= sandbox.UID_RANGE[0]
+        assert stat.S_IMODE(os.stat(sandbox.UID_LOCKS).st_mode) == 0o700
+    finally:
+        sandbox.release_uid(a)
+        sandbox.release_uid(b)
+    assert not os.path.exists(os.path.join(sandbox.UID_LOCKS, str(a)))
+
+
+def test_the_protocol_carries_values_only():
+    codec = sandbox.Codec()
+    import json
+    import numpy as np
+    value = (1, 2.5, "x", None, [np.arange(3), np.eye(2) > 0], {"k": np.float64(1.5)})
+    back = codec.decode(json.loads(json.dumps(codec.encode(value))))
+    assert back[:4] == value[:4] and back[4][0].dtype == np.int64
+    with pytest.raises(TypeError):
+        codec.encode(np.array(["text"], dtype=object))
+    for bad in ({"__a": "O", "s": [1], "d": ""}, {"__a": "<f8", "s": [3], "d": "AAAA"},
+                {"nonsense": 1}, {"__h": 1}):
+        with pytest.raises(sandbox.ProtocolError):
+            codec.decode(bad)
