@@ -337,6 +337,7 @@ class Worker(Codec):
         self.counters = {}
         self.classes = {}
         self.layouts, self.layout_names = {}, {}
+        self.sent = {}                        # handle -> marks of the state last sent
         validation = sys.modules.get("aerial_mobility.validation")
         self.gain_types = tuple(getattr(validation, n) for n in ("Gain", "Horizon")
                                 if hasattr(validation, n))
@@ -378,21 +379,29 @@ class Worker(Codec):
         if type(attributes) is not dict or cls.__getattribute__ is not object.__getattribute__:
             return {"ok": False}
         descriptors, gains, plain_set = self.layout(cls)
-        values = {}
-        encode = self.encode
-        for name, value in list(attributes.items()):
-            if type(name) is str and name not in descriptors and not name.startswith("__"):
-                try:
-                    values[name] = Encoded(encode(value))
-                except Exception:
-                    pass
+        current = {name: value for name, value in list(attributes.items())
+                   if type(name) is str and name not in descriptors and not name.startswith("__")}
         for name, slot in gains.items():             # the release's validated gains: their
             if slot in attributes:                   # value is a plain attribute
-                try:
-                    values[name] = Encoded(encode(attributes[slot]))
-                except Exception:
-                    pass
-        return {"ok": True, "raw": values, "ps": plain_set, "dd": self.layout_names[cls]}
+                current[name] = attributes[slot]
+        h = self.handles.get(id(obj))
+        last = self.sent.get(h, {}) if h is not None else {}
+        sent, values = {}, {}
+        for name, value in current.items():          # only what changed since the last state
+            mark = _mark(value)                      # sent of this object
+            if mark is not None and last.get(name) == mark:
+                sent[name] = mark
+                continue
+            try:
+                values[name] = Encoded(self.encode(value))
+            except Exception:
+                continue
+            sent[name] = mark
+        if h is not None:
+            self.sent[h] = sent
+        gone = [name for name in last if name not in sent]
+        return {"ok": True, "raw": values, "ps": plain_set, "dd": self.layout_names[cls],
+                "full": not last, "gone": gone}
 
     def layout(self, cls):
         """(data descriptor names, {gain name: slot}, plain setattr?) of a class, cached
@@ -539,6 +548,7 @@ class Worker(Codec):
         for h in message.get("rel", ()):
             if h in self.objects and h not in self.persistent:
                 self.handles.pop(id(self.objects.pop(h)), None)
+                self.sent.pop(h, None)
         try:
             settings = message.get("np")
             if settings:
@@ -588,6 +598,8 @@ class Worker(Codec):
         if op == "release":
             return None
         if op == "state":
+            if m.get("full"):
+                self.sent.pop(m.get("h"), None)
             return self.state(self.decode({"__h": m.get("h")}))
         if op == "spy":
             return self.spy(m["names"])
@@ -699,6 +711,22 @@ class CallableTestObject(TestObject):
         return worker.request({"op": "cb", "ref": object.__getattribute__(self, "_token"),
                                "name": "__call__", "a": worker.encode(list(args)),
                                "k": worker.encode(dict(kwargs))})
+
+
+def _mark(value):
+    """A cheap fingerprint of a plain value (None: always send it)."""
+    t = type(value)
+    if t is float:
+        return ("f", value.hex())
+    if t is int or t is bool or t is str or value is None:
+        return (t.__name__, value)
+    if t is np.ndarray and value.dtype.kind in DTYPES and value.size <= 4096:
+        return ("a", value.dtype.str, value.shape, value.tobytes())
+    if t is np.random.Generator:
+        return ("g", repr(value.bit_generator.state))
+    if isinstance(value, np.generic) and value.dtype.kind in DTYPES:
+        return ("s", value.dtype.str, value.tobytes())
+    return None
 
 
 def _plain(encoded):
@@ -1319,11 +1347,30 @@ class RemoteObject:
             pass
 
 
+def _valid(state):
+    return isinstance(state, dict) and state.get("ok") is True and \
+        isinstance(state.get("raw"), dict) and isinstance(state.get("dd"), list) and \
+        isinstance(state.get("gone", []), list)
+
+
 def _install(proxy, c, state):
-    if isinstance(proxy, RemoteObject) and isinstance(state, dict) and \
-            state.get("ok") is True and isinstance(state.get("raw"), dict) and \
-            isinstance(state.get("dd"), list):
-        proxy.__dict__["_am_snap"] = (c, c.epoch, state)
+    """Keep a state the worker sent (a change since the last one, merged into it)."""
+    if not isinstance(proxy, RemoteObject) or not _valid(state):
+        return None
+    if state.get("full") is False:
+        previous = proxy.__dict__.get("_am_snap")
+        if previous is None or previous[0] is not c or previous[2] is None:
+            state = c.request("state", h=handle_of(proxy), full=True)   # no base: all of it
+            if not _valid(state):
+                return None
+        else:
+            raw = dict(previous[2]["raw"])
+            raw.update(state["raw"])
+            for name in state.get("gone", []):
+                raw.pop(name, None)
+            state["raw"] = raw
+    proxy.__dict__["_am_snap"] = (c, c.epoch, state)
+    return state
 
 
 def _state(proxy):
@@ -1335,12 +1382,10 @@ def _state(proxy):
         return snap[2]
     if type(proxy).__dict__.get("_am_nostate"):
         return None
-    state = _call(proxy, "state")
-    if not isinstance(state, dict) or state.get("ok") is not True or \
-            not isinstance(state.get("raw"), dict) or not isinstance(state.get("dd"), list):
-        state = None
+    state = _install(proxy, c, _call(proxy, "state"))
+    if state is None:
         type.__setattr__(type(proxy), "_am_nostate", True)
-    proxy.__dict__["_am_snap"] = (c, c.epoch, state)
+        proxy.__dict__["_am_snap"] = (c, c.epoch, None)
     return state
 
 
