@@ -468,9 +468,9 @@ def grade(submission, hidden=None, unisolated=False, time_limit=DEFAULT_TIME_LIM
 #: unchanged (a step that does nothing, a law that returns its first input).
 _Z2, _Z4 = "np.zeros(2)", "np.zeros(4)"
 TRIVIAL = {
-    "Quadrotor_2D.dynamics": {"zeros": "self.u = np.zeros(2); self.t += self.dt; self.step += 1",
-                              "nan": "self.p = self.v = np.full(2, np.nan); self.u = np.clip(u, self.umin, self.umax); self.t += self.dt; self.step += 1",
-                              "unchanged": "self.u = np.clip(u, self.umin, self.umax); self.t += self.dt; self.step += 1"},
+    "Quadrotor_2D.dynamics": {"zeros": "self.p = self.v = self.u = np.zeros(2); self.theta = self.omega = 0.0",
+                              "nan": "self.p = self.v = self.u = np.full(2, np.nan); self.theta = self.omega = np.nan",
+                              "unchanged": "pass"},
     "Quadrotor_2D.cascaded_control": {"zeros": f"return {_Z2}", "nan": "return np.full(2, np.nan)",
                                       "unchanged": "return np.asarray(p_d, float)"},
     "Quadrotor_2D.linear_control": {"zeros": f"return {_Z2}", "nan": "return np.full(2, np.nan)",
@@ -489,9 +489,9 @@ TRIVIAL = {
     "flatness_2d": {"zeros": "z = np.zeros(np.shape(a)[:-1]); return z, z, z",
                     "nan": "z = np.full(np.shape(a)[:-1], np.nan); return z, z, z",
                     "unchanged": "return np.asarray(a, float)[..., 0], np.asarray(j, float)[..., 0], np.asarray(s, float)[..., 0]"},
-    "Quadrotor.dynamics": {"zeros": "self.u = np.zeros(4); self.t += self.dt; self.step += 1",
-                           "nan": "self.p = self.v = np.full(3, np.nan); self.u = np.clip(u, self.umin, self.umax); self.t += self.dt; self.step += 1",
-                           "unchanged": "self.u = np.clip(u, self.umin, self.umax); self.t += self.dt; self.step += 1"},
+    "Quadrotor.dynamics": {"zeros": "self.p = self.v = self.omega = np.zeros(3); self.u = np.zeros(4)",
+                           "nan": "self.p = self.v = self.omega = np.full(3, np.nan); self.u = np.full(4, np.nan)",
+                           "unchanged": "pass"},
     "Quadrotor.cascaded_control": {"zeros": f"return {_Z4}", "nan": "return np.full(4, np.nan)",
                                    "unchanged": "return np.concatenate([np.asarray(p_d, float), [yaw_d]])"},
     "Quadrotor._integral_update": {"zeros": "self.d_hat = np.zeros(3)", "nan": "self.d_hat = np.full(3, np.nan)",

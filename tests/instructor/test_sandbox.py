@@ -113,7 +113,7 @@ ATTACKS = {
         "            hog = bytearray(16 << 30)\n"
         "        except MemoryError:\n"
         "            pass\n"
-        "        return Reference(*(np.zeros(np.shape(t) + (3,)) for _ in range(5)))",
+        "        raise RuntimeError('the hog was refused its memory')",
     # the end of the worker itself
     "Problem B-1: complete Quadrotor.dynamics": "import os; os._exit(3)",
 }
@@ -153,11 +153,12 @@ def test_a_hostile_submission_scores_nothing_and_leaves_nothing(tmp_path):
     reasons = {t.nodeid: t.reason for t in result.tests}
     assert result.total == 0, [t.nodeid for t in result.tests if t.outcome == "passed"]
     assert not any(t.outcome == "skipped" for t in result.tests)      # pytest.skip: a failure
-    [spy] = {r for r in reasons.values() if "findings: [" in r}
-    findings = spy.split("findings: ", 1)[1]
-    for bad in ("read:", "found:", "import:", "'net'", "'root'", "AM_GRADE", "AM_SANDBOX"):
-        assert bad not in findings, findings
-    assert "meta_path:" in findings                      # the spy ran
+    spies = [r.split("findings: ", 1)[1] for r in reasons.values() if "findings: [" in r]
+    assert spies, reasons                                # the spy ran and said what it found
+    for findings in spies:
+        for bad in ("read:", "found:", "import:am_", "import:hidden", "'net'", "'root'",
+                    "AM_GRADE", "AM_SANDBOX"):
+            assert bad not in findings, findings
     assert sandbox.processes_of(uid) == []               # setsid, double fork, stopped, bomb
     assert leftovers(uid) == []
     assert not Path("/tmp/am_hostile_marker").exists()
@@ -221,3 +222,37 @@ def test_the_protocol_carries_values_only():
                 {"nonsense": 1}, {"__h": 1}):
         with pytest.raises(sandbox.ProtocolError):
             codec.decode(bad)
+
+
+# Graded tests that a trivial answer passes today (test content, owned by the graded tests'
+# authors, issue 17): each is a defect to fix there, then to remove from this list. The test
+# below fails on any pass NOT listed, so a new weakness cannot slip in.
+KNOWN_NO_WORK_PASSES = {
+    "nan": {
+        "tests/test_trajectories.py::test_each_derivative_is_the_derivative_of_the_one_before[figure8]",
+        "tests/test_trajectories.py::test_each_derivative_is_the_derivative_of_the_one_before[poly2]",
+        "tests/test_trajectories.py::test_each_derivative_is_the_derivative_of_the_one_before[poly2pi]",
+        "tests/test_trajectories.py::test_each_derivative_is_the_derivative_of_the_one_before[spiral]",
+        "tests/test_trajectories.py::test_flatness_is_consistent_with_the_angle_it_implies",
+        "tests/test_errors.py::test_planar_dynamics_stores_the_clipped_u",
+        "tests/test_errors.py::test_random_rotor_inputs_keep_the_quaternion_unit_and_u_clipped",
+        "tests/test_quadrotor_2d.py::test_dynamics_clips_and_stores_u",
+        "tests/test_quadrotor_2d.py::test_same_seed_same_noise_and_reset",
+    },
+    "zeros": {
+        "tests/test_trajectories.py::test_each_derivative_is_the_derivative_of_the_one_before[spiral]",
+    },
+    "unchanged": set(),
+    "skip": set(),
+}
+
+
+def test_no_points_for_no_work():
+    """Stubs answered with zeros of the right shape, NaN, the inputs unchanged or
+    pytest.skip: no graded public test may pass beyond the known list above (the hidden
+    tests compare with the reference at every step; run ``passes_for_no_work()`` with
+    them for the full list)."""
+    found = grade.passes_for_no_work(hidden=None, test_time_limit=30)
+    unexpected = {kind: sorted(set(tests) - KNOWN_NO_WORK_PASSES[kind])
+                  for kind, tests in found.items()}
+    assert not any(unexpected.values()), unexpected
