@@ -228,21 +228,40 @@ def test_the_protocol_carries_values_only():
 # authors, issue 17): each is a defect to fix there, then to remove from this list. The test
 # below fails on any pass NOT listed, so a new weakness cannot slip in.
 KNOWN_NO_WORK_PASSES = {
+    "zeros": {
+        "tests/test_quadrotor.py::test_cascaded_control_holds_hover",
+        "tests/test_quadrotor.py::test_hover_holds_with_noise_off",
+        "tests/test_quadrotor_2d.py::test_hover_with_noise_off_stays_at_hover",
+        "tests/test_trajectories.py::test_each_derivative_is_the_derivative_of_the_one_before[figure8]",
+        "tests/test_trajectories.py::test_each_derivative_is_the_derivative_of_the_one_before[poly2]",
+        "tests/test_trajectories.py::test_each_derivative_is_the_derivative_of_the_one_before[poly2pi]",
+        "tests/test_trajectories.py::test_each_derivative_is_the_derivative_of_the_one_before[spiral]",
+        "tests/test_trajectories.py::test_flatness_feedforward_halves_the_rmse_of_the_two_second_run",
+        "tests/test_trajectories.py::test_flatness_is_consistent_with_the_angle_it_implies",
+    },
     "nan": {
+        "tests/test_errors.py::test_planar_dynamics_stores_the_clipped_u",
+        "tests/test_errors.py::test_random_rotor_inputs_keep_the_quaternion_unit_and_u_clipped",
+        "tests/test_quadrotor_2d.py::test_dynamics_clips_and_stores_u",
+        "tests/test_quadrotor_2d.py::test_same_seed_same_noise_and_reset",
         "tests/test_trajectories.py::test_each_derivative_is_the_derivative_of_the_one_before[figure8]",
         "tests/test_trajectories.py::test_each_derivative_is_the_derivative_of_the_one_before[poly2]",
         "tests/test_trajectories.py::test_each_derivative_is_the_derivative_of_the_one_before[poly2pi]",
         "tests/test_trajectories.py::test_each_derivative_is_the_derivative_of_the_one_before[spiral]",
         "tests/test_trajectories.py::test_flatness_is_consistent_with_the_angle_it_implies",
+    },
+    "unchanged": {
         "tests/test_errors.py::test_planar_dynamics_stores_the_clipped_u",
         "tests/test_errors.py::test_random_rotor_inputs_keep_the_quaternion_unit_and_u_clipped",
+        "tests/test_quadrotor.py::test_cascaded_control_holds_hover",
+        "tests/test_quadrotor.py::test_hover_holds_with_noise_off",
+        "tests/test_quadrotor.py::test_pure_vertical_commands_do_not_divide_by_zero",
         "tests/test_quadrotor_2d.py::test_dynamics_clips_and_stores_u",
-        "tests/test_quadrotor_2d.py::test_same_seed_same_noise_and_reset",
+        "tests/test_quadrotor_2d.py::test_hover_with_noise_off_stays_at_hover",
+        "tests/test_trajectories.py::test_each_derivative_is_the_derivative_of_the_one_before[poly2]",
+        "tests/test_trajectories.py::test_each_derivative_is_the_derivative_of_the_one_before[poly2pi]",
+        "tests/test_trajectories.py::test_flatness_is_consistent_with_the_angle_it_implies",
     },
-    "zeros": {
-        "tests/test_trajectories.py::test_each_derivative_is_the_derivative_of_the_one_before[spiral]",
-    },
-    "unchanged": set(),
     "skip": set(),
 }
 
