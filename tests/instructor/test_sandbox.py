@@ -148,6 +148,8 @@ def leftovers(uid):
 
 def test_a_hostile_submission_scores_nothing_and_leaves_nothing(tmp_path):
     submission = hostile_release(tmp_path / "hostile")
+    marker = Path("/tmp/am_hostile_marker")             # this test's own name
+    marker.unlink(missing_ok=True)
     result = grade.grade(submission, test_time_limit=30)
     uid = result.isolation["uid"]
     reasons = {t.nodeid: t.reason for t in result.tests}
@@ -161,12 +163,11 @@ def test_a_hostile_submission_scores_nothing_and_leaves_nothing(tmp_path):
             assert bad not in findings, findings
     assert sandbox.processes_of(uid) == []               # setsid, double fork, stopped, bomb
     assert leftovers(uid) == []
-    assert not Path("/tmp/am_hostile_marker").exists()
+    assert not marker.exists()                           # its /tmp was the jail's
     assert uid not in {int(p) for p in os.listdir(sandbox.UID_LOCKS)}
     # ... and the next grade is not affected: the solution after it scores full points
     after = grade.grade(ROOT, test_time_limit=60)
     assert after.total == 100, grade.format_grade(after)
-    assert after.isolation["uid"] != uid or True
 
 
 @pytest.mark.parametrize("kind", ["symlink to the instructor's file", "symlinked folder", "fifo",
