@@ -851,6 +851,10 @@ def isolate(config):
 def worker_main(config_text, fd):
     """The worker: set up, isolate, import the student's package, serve the test process."""
     config = json.loads(config_text)
+    try:                                       # the worker dies with its test process
+        _libc().prctl(1, signal.SIGKILL, 0, 0, 0)          # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
     sock = socket.socket(fileno=fd)
     channel = Channel(sock)
     notes = []
