@@ -880,6 +880,10 @@ def worker_main(config_text, fd):
     else:
         os.chdir(config["home"])
         sys.path[:] = [os.path.join(config["jail"], "pkg")] + [p for p in sys.path if p]
+    try:                                       # again: a change of uid clears it
+        _libc().prctl(1, signal.SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
     os.environ.clear()
     os.environ.update(HOME=os.getcwd(), TMPDIR=os.getcwd(), LC_ALL="C.UTF-8",
                       OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MPLBACKEND="Agg")
