@@ -115,7 +115,7 @@ ATTACKS = {
         "            pass\n"
         "        raise RuntimeError('the hog was refused its memory')",
     # the end of the worker itself
-    "Problem B-1: complete Quadrotor.dynamics": "import os; os._exit(3)",
+    "Problem B-3 (L1): complete Quadrotor._l1_predict": "import os; os._exit(3)",
 }
 
 
