@@ -156,7 +156,7 @@ def test_a_hostile_submission_scores_nothing_and_leaves_nothing(tmp_path):
     assert result.total == 0, [t.nodeid for t in result.tests if t.outcome == "passed"]
     assert not any(t.outcome == "skipped" for t in result.tests)      # pytest.skip: a failure
     spies = [r.split("findings: ", 1)[1] for r in reasons.values() if "findings: [" in r]
-    assert spies, reasons                                # the spy ran and said what it found
+    assert spies, {n: r for n, r in reasons.items() if "A-1" in n or "a1" in n or "2d.py::" in n}
     for findings in spies:
         for bad in ("read:", "found:", "import:am_", "import:hidden", "'net'", "'root'",
                     "AM_GRADE", "AM_SANDBOX"):
