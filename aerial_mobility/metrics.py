@@ -40,10 +40,11 @@ def rise_time(t, y, target, y0=None, limits=RISE_LIMITS):
 
 
 def overshoot_pct(y, target, y0=None):
-    """Signed maximum overshoot ``(peak - target)/|step|`` in percent.
+    """Maximum overshoot ``(peak - target)/|step|`` in percent, as ``control.step_info``.
 
     The peak is the furthest point in the step's direction; a response that
-    never reaches the target gives a negative number. ``None`` for a zero step.
+    never passes the target has no overshoot: 0, never a negative number.
+    ``None`` for a zero step.
     """
     y = np.asarray(y, dtype=float)
     y0 = y[0] if y0 is None else y0
@@ -51,7 +52,7 @@ def overshoot_pct(y, target, y0=None):
     if step == 0:
         return None
     direction = np.sign(step)
-    return float(100.0 * np.max(direction * (y - target)) / abs(step))
+    return float(100.0 * max(np.max(direction * (y - target)), 0.0) / abs(step))
 
 
 def control_energy(u):
@@ -215,7 +216,8 @@ class RunningMetrics:
             rise = np.where(reached, self.t[np.maximum(upper, 0)] - self.t[np.maximum(lower, 0)],
                             np.nan)
             with np.errstate(divide="ignore", invalid="ignore"):
-                over = np.where(self.step != 0, 100.0 * self.furthest / np.abs(self.step), np.nan)
+                over = np.where(self.step != 0,
+                                100.0 * np.maximum(self.furthest, 0.0) / np.abs(self.step), np.nan)
         number = lambda x: None if np.isnan(x) else float(x)
         out = []
         for i in range(self.n):

@@ -23,7 +23,12 @@ def test_rise_time_of_a_first_order_step_is_tau_ln_9():
 def test_rise_time_relative_to_the_start_and_for_a_negative_step():
     y = 3.0 - 2.0 * (1 - np.exp(-T))                     # from 3 down to 1
     assert metrics.rise_time(T, y, 1.0) == pytest.approx(math.log(9), abs=2 * DT)
-    assert metrics.overshoot_pct(y, 1.0) == pytest.approx(-100 * np.exp(-T[-1]), abs=1e-6)
+    # it never passes the target: no overshoot (0, as control.step_info), never negative
+    assert metrics.overshoot_pct(y, 1.0) == 0.0
+    assert metrics.overshoot_pct(y + 0.1 * np.exp(-(T - 4) ** 2), 1.0) == 0.0   # a bump, still above
+    rising = 1 - np.exp(-T)                              # overdamped, never reaches 1
+    assert metrics.overshoot_pct(rising, 1.0) == 0.0 == control.step_info(
+        rising, T, yfinal=1.0)["Overshoot"]
 
 
 def test_overshoot_of_a_second_order_step():
@@ -41,7 +46,7 @@ def test_zero_step_and_unreached_step_give_none():
     assert metrics.rise_time(T, y, 0.0) is None
     assert metrics.overshoot_pct(y, 0.0) is None
     assert metrics.rise_time(T, 0.5 * np.ones_like(T) * (T > 1), 1.0) is None  # never 90 %
-    assert metrics.overshoot_pct(0.5 * (T > 1), 1.0) == pytest.approx(-50.0)
+    assert metrics.overshoot_pct(0.5 * (T > 1), 1.0) == 0.0                # never reached
 
 
 def test_energy_rmse_and_saturation():

@@ -10,6 +10,7 @@ output failed; 2 a command-line mistake; 3 at least one run diverged (its row
 says so, the others still ran); 130 interrupted with Ctrl-C.
 """
 import argparse
+import contextlib
 import json
 import math
 import re
@@ -21,7 +22,7 @@ from pathlib import Path
 from . import experiments as ex
 from . import files
 from .files import atomic_write
-from .tables import table, text_table
+from .tables import table, terminal_table
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
@@ -85,29 +86,51 @@ def printout(vehicle, out=None):
     return EXIT_OK
 
 
+def _figures(runs, outputs):
+    """The :class:`~aerial_mobility.course.plotting.Drawer` of a job's figures (None with
+    --no-plot): they are drawn while the next run simulates, or after the table."""
+    if not outputs.plot:
+        return contextlib.nullcontext()
+    from . import plotting
+    return plotting.Drawer(len(runs), show=outputs.show)
+
+
+def _simulate(runs, seed, noise, drawer):
+    """Each run with ``seed``, its figure handed to ``drawer`` as soon as it is done."""
+    results = []
+    for run in runs:
+        results.append(ex.execute(run, seed=seed, noise=noise))
+        if drawer is not None:
+            drawer.submit(results[-1])
+    return results
+
+
 def run_question(vehicle, question, runs, seed, noise, outputs, out=None, err=None):
     """Simulate ``runs`` with ``seed``; print the table; write what ``outputs`` asks."""
-    results = [ex.execute(run, seed=seed, noise=noise) for run in runs]
-    how = f"noise on, seed {seed}" if noise else "noise off"
-    return _finish(vehicle, question, [ex.summarize(r) for r in results], results, how,
-                   outputs, out or sys.stdout, err or sys.stderr)
+    with _figures(runs, outputs) as drawer:
+        results = _simulate(runs, seed, noise, drawer)
+        how = f"noise on, seed {seed}" if noise else "noise off"
+        return _finish(vehicle, question, [ex.summarize(r) for r in results], results, how,
+                       outputs, out or sys.stdout, err or sys.stderr, drawer)
 
 
 def run_seeds(vehicle, question, runs, n_seeds, seed, noise, outputs, out=None, err=None):
     """Each run over ``n_seeds`` seeds as one batch: the table shows mean ± std.
 
     The figures and the viewer show the single runs with ``seed``, simulated only
-    when something draws them.
+    when something draws them (first: their figures are drawn while the batches run).
     """
-    drawn = outputs.plot or outputs.vis
-    results = [ex.execute(run, seed=seed, noise=noise) for run in runs] if drawn else []
-    summaries = [ex.execute_seeds(run, n_seeds, seed, noise) for run in runs]
-    how = f"noise on, {n_seeds} seeds from {seed}, mean ± std" if noise else "noise off"
-    return _finish(vehicle, question, summaries, results, how, outputs,
-                   out or sys.stdout, err or sys.stderr)
+    with _figures(runs, outputs) as drawer:
+        results = _simulate(runs, seed, noise, drawer) if outputs.plot or outputs.vis else []
+        summaries = [ex.execute_seeds(run, n_seeds, seed, noise) for run in runs]
+        how = f"noise on, {n_seeds} seeds from {seed}, mean ± std" if noise else "noise off"
+        return _finish(vehicle, question, summaries, results, how, outputs,
+                       out or sys.stdout, err or sys.stderr, drawer)
 
 
-def _finish(vehicle, question, summaries, results, how, outputs, out, err):
+def _finish(vehicle, question, summaries, results, how, outputs, out, err, drawer=None):
+    """The table first (flushed: it is on the screen before any figure is waited for),
+    then the JSON, the figures and the viewer."""
     script = ex.SCRIPT[vehicle]
     for s in summaries:
         if s.diverged or s.n_diverged:
@@ -115,14 +138,14 @@ def _finish(vehicle, question, summaries, results, how, outputs, out, err):
             print(f"{script}: run {s.run.variant}: {detail}", file=err)
     title = ex.QUESTIONS[vehicle][question][0]
     print(f"{script} question {question}: {title} ({how})\n", file=out)
-    print(text_table(*table(summaries, vehicle)), file=out)
+    print(terminal_table(*table(summaries, vehicle)), file=out, flush=True)
     if outputs.json:
         write_json(outputs.json, summaries)
-        print(f"\nJSON written to {outputs.json}", file=out)
-    if outputs.plot:
+        print(f"\nJSON written to {outputs.json}", file=out, flush=True)
+    if drawer is not None:
         from . import plotting
-        paths = [plotting.plot_run(r) for r in results]
-        print(f"\nfigures: {', '.join(str(p) for p in paths)}", file=out)
+        paths = drawer.paths()
+        print(f"\nfigures: {', '.join(str(p) for p in paths)}", file=out, flush=True)
         if outputs.show and plotting.display_available():
             plotting.show()
     shown = True
@@ -155,7 +178,9 @@ def run_sweep(vehicle, question, run, axes, n_seeds, seed, noise, metric, output
               file=err)
     if outputs.plot:
         from . import plotting
-        print(f"heat map: {plotting.plot_sweep(result, run)}", file=out)
+        print(f"heat map: {plotting.plot_sweep(result, run, show=outputs.show)}", file=out)
+        if outputs.show and plotting.display_available():
+            plotting.show()
     if outputs.json:                 # one entry per cell, like the runs of a question
         write_json(outputs.json, result.summaries)
         print(f"JSON written to {outputs.json}", file=out)

@@ -17,7 +17,7 @@ display exists, so headless runs never block.
 """
 import math
 import os
-import textwrap
+import sys
 from pathlib import Path
 
 import matplotlib
@@ -145,15 +145,21 @@ def _parameter_words(run, omit=()):
     return words
 
 
+def _title_parts(run, omit=()):
+    """``('Part A-2, cascaded control:', ['setpoint [1, 1]', 'gains K_P=6 ...'])``."""
+    words = [w for w in [_trajectory_words(run)] + _parameter_words(run, omit) if w]
+    return (f"Part {PART[run.vehicle]}-{run.question}, "
+            f"{CONTROLLER_WORDS.get(run.controller, run.controller)}:", words)
+
+
 def figure_title(run, omit=()):
     """The title of a run's figure in words, from the Run's fields.
 
     ``'Part A-2, cascaded control: setpoint [1, 1], gains K_P=6 K_D=4 K_Ptau=150 K_Dtau=25'``.
     Parameters named in ``omit`` (the swept gains of a heat map) are left out.
     """
-    words = [w for w in [_trajectory_words(run)] + _parameter_words(run, omit) if w]
-    return (f"Part {PART[run.vehicle]}-{run.question}, "
-            f"{CONTROLLER_WORDS.get(run.controller, run.controller)}: " + ", ".join(words))
+    head, words = _title_parts(run, omit)
+    return head + " " + ", ".join(words)
 
 
 def _metrics_line(result):
@@ -169,74 +175,144 @@ def _metrics_line(result):
     return text
 
 
+# ------------------------------------------------------------------- layout
+# A fixed layout, in inches, the same for every figure of a kind: computed once, never
+# by a layout engine at draw time (constrained layout was most of a figure's time).
+FIG_WIDTH = 14.0                   # in
+LEFT, RIGHT, TOP, BOTTOM = 0.8, 0.3, 0.7, 0.45   # in: y labels; title above; metrics below
+COL_GAP = 0.95                     # in between panels: the next panel's y label and ticks
+LEGEND_BAND, PANEL, TICK_BAND = 0.5, 2.15, 0.55  # in per row: legend, axes, x ticks + label
+ROW = LEGEND_BAND + PANEL + TICK_BAND
+PANEL_WIDTH = (FIG_WIDTH - LEFT - RIGHT - 2 * COL_GAP) / 3
+LEGEND_FONT = 8.33                 # pt ("small"): legends are sized from it
+MEAN_WINDOW = 0.1                  # s: the moving mean drawn over noisy rotor forces and d_hat
+
+
+def _height(rows):
+    return TOP + rows * ROW + BOTTOM
+
+
+def _rect(rows, row, col, rowspan=1, colspan=1, legend=True):
+    """``[x0, y0, w, h]`` (figure fractions) of a panel; ``legend=False`` also gives it
+    the legend band above and the tick band below (the 3D path)."""
+    height = _height(rows)
+    top = TOP + row * ROW + (LEGEND_BAND if legend else 0.0)
+    bottom = TOP + (row + rowspan) * ROW - (TICK_BAND if legend else 0.0)
+    x0 = LEFT + col * (PANEL_WIDTH + COL_GAP)
+    width = colspan * PANEL_WIDTH + (colspan - 1) * COL_GAP
+    return [x0 / FIG_WIDTH, 1 - bottom / height, width / FIG_WIDTH, (bottom - top) / height]
+
+
+def _columns(labels, width=PANEL_WIDTH + 0.6 * COL_GAP):
+    """The most legend columns (fewest rows) whose estimated width fits ``width`` (in).
+
+    A legend fills its columns top to bottom; a column is as wide as its longest entry
+    (handle, pad and text at about 0.62 em a character)."""
+    em = LEGEND_FONT / 72
+    entry = [(2.2 + 0.8) * em + 0.62 * em * len(s) for s in labels]
+    for ncol in range(len(labels), 1, -1):
+        rows = -(-len(labels) // ncol)
+        columns = [entry[j:j + rows] for j in range(0, len(entry), rows)]
+        if sum(max(c) for c in columns) + (len(columns) - 1) * 1.0 * em <= width:
+            return ncol
+    return 1
+
+
 # ------------------------------------------------------------------ panels
-def _legend(ax, ncol=3):
-    """The legend above the panel, outside the data."""
-    ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=ncol, fontsize="small",
-              frameon=False, borderaxespad=0.1, handlelength=2.6, columnspacing=1.2)
+def _legend(ax):
+    """The legend above the panel, outside the data, as many columns as fit its width."""
+    handles, labels = ax.get_legend_handles_labels()
+    ax.legend(handles, labels, loc="lower left", bbox_to_anchor=(0.0, 1.0),
+              ncol=_columns(labels), fontsize=LEGEND_FONT, frameon=False, borderaxespad=0.2,
+              handlelength=2.2, columnspacing=1.0, handletextpad=0.8)
 
 
-def _time_axes(ax, ylabel):
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel(ylabel)
-    ax.grid(True, alpha=0.3)
+def _moving_mean(y, n):
+    """Centred mean over ``n`` samples along the first axis (shorter windows at the ends)."""
+    y = np.asarray(y, dtype=float)
+    c = np.concatenate([np.zeros((1,) + y.shape[1:]), np.cumsum(y, axis=0)])
+    k = np.arange(len(y))
+    lo, hi = np.clip(k - n // 2, 0, len(y)), np.clip(k - n // 2 + n, 0, len(y))
+    return (c[hi] - c[lo]) / (hi - lo).reshape((-1,) + (1,) * (y.ndim - 1))
+
+
+def _window(t):
+    dt = t[1] - t[0] if len(t) > 1 else 0.01
+    return max(1, int(round(MEAN_WINDOW / dt)))
+
+
+def _noisy(ax, t, y, color, label):
+    """A noisy signal: the raw samples faint, their moving mean solid (labelled)."""
+    ax.plot(t, y, color=color, linewidth=0.6, alpha=0.3)
+    ax.plot(t, _moving_mean(y, _window(t)), color=color, linewidth=1.3, label=label)
 
 
 def _step_marks(ax, t, y, target, y0, rise, over, color):
-    """Shade the 10 %-90 % rise and mark the peak with its overshoot (metrics from the run)."""
+    """Shade the 10 %-90 % rise and mark the peak with its overshoot (metrics from the run).
+
+    The peak is marked only where the response passes the target by more than
+    :data:`OVERSHOOT_MARKED` percent: smaller peaks are noise on a settled response."""
     step = target - y0
     if rise is not None:
         t10 = t[np.flatnonzero((y - y0) / step >= 0.1)[0]]
         ax.axvspan(t10, t10 + rise, color=color, alpha=0.15, lw=0,
                    label=f"rise time {rise:.2f} s (10 %-90 %)")
-    if over is not None:
+    if over is None:
+        return
+    if over > OVERSHOOT_MARKED:
         k = int(np.argmax(np.sign(step) * (y - target)))
         ax.plot(t[k], y[k], "v" if step < 0 else "^", color="crimson", markersize=7,
                 label=f"max overshoot {over:.1f} %")
+    else:
+        text = ("no overshoot (never passes the target)" if over == 0 else
+                f"max overshoot {over:.1f} % (under {OVERSHOOT_MARKED:g} %: not marked)")
+        ax.plot([], [], " ", label=text)
 
 
-def _position_panel(ax, result, i, name):
+OVERSHOOT_MARKED = 1.0             # %: a smaller overshoot is not marked on the figure
+
+
+def _position_panel(ax, result, ref, i, name):
     run, log = result.run, result.log
     ax.plot(log.t, log.p[:, i], color=AXIS_COLORS[i], label=f"{name}")
-    ax.plot(log.t, log.ref.p[:, i], label=f"{name}_d (desired)", **DESIRED)
+    ax.plot(log.t, ref.p[:, i], label=f"{name}_d (desired)", **DESIRED)
     target = getattr(run.trajectory, "step_target", None)
     if target is not None and result.metrics and len(log.t):
         _step_marks(ax, log.t, log.p[:, i], target[i], log.p[0, i],
                     result.metrics["rise_time"].get(name), result.metrics["overshoot_pct"].get(name),
                     AXIS_COLORS[i])
-    _time_axes(ax, f"{name} (m)")
-    _legend(ax, ncol=2)
+    _legend(ax)
 
 
-def _vector_panel(ax, t, values, names, ylabel, desired=None, colors=AXIS_COLORS):
+def _vector_panel(ax, t, values, names, desired=None, note=None):
     for i, name in enumerate(names):
-        ax.plot(t, values[:, i], color=colors[i], label=name)
+        ax.plot(t, values[:, i], color=AXIS_COLORS[i], label=name)
     if desired is not None and np.any(desired != 0):
         for i, name in enumerate(names):
-            ax.plot(t, desired[:, i], color=colors[i], linestyle=DASHES[i % 3], linewidth=1.2,
-                    alpha=0.9, label=f"{name}_d")
-    _time_axes(ax, ylabel)
-    _legend(ax, ncol=len(names) * (1 + (desired is not None and np.any(desired != 0))))
+            ax.plot(t, desired[:, i], color=AXIS_COLORS[i], linestyle=DASHES[i % 3],
+                    linewidth=1.2, alpha=0.9, label=f"{name}_d")
+        if note:
+            ax.plot([], [], " ", label=note)
+    _legend(ax)
 
 
-def _rotor_panel(ax, log, planar):
-    from .. import Quadrotor, Quadrotor_2D
-    vehicle = Quadrotor_2D() if planar else Quadrotor()
-    n = log.u.shape[1]
-    for i in range(n):
-        ax.plot(log.t, log.u[:, i], color=ROTOR_COLORS[i], linewidth=1.0, label=f"u{i + 1}")
-    for k, limit in enumerate((vehicle.umin, vehicle.umax)):
+def _rotor_panel(ax, log, limits):
+    """Each rotor's force as its 0.1 s mean (raw samples faint: with noise and adaptive
+    control they would merge into one band), and the rotor limits."""
+    for i in range(log.u.shape[1]):
+        _noisy(ax, log.t, log.u[:, i], ROTOR_COLORS[i], f"u{i + 1}")
+    ax.plot([], [], color="gray", linewidth=0.6, alpha=0.5,
+            label=f"raw (faint); solid: {MEAN_WINDOW:g} s mean")
+    for k, limit in enumerate(limits):
         ax.axhline(limit, color="gray", linestyle=":", linewidth=1.0,
                    label="rotor limits" if k else None)
-    _time_axes(ax, "rotor force (N)")
-    _legend(ax, ncol=n + 1)
+    _legend(ax)
 
 
-def _reference_theta(log, g):
+def _reference_theta(ref, g):
     """The reference's flatness attitude ``theta = -atan2(a_x, a_y + g)`` (None in a release
     whose A-5 stub is not done yet)."""
     from ..trajectories import flatness_2d
-    ref = log.ref
     zero = np.zeros_like(ref.a)
     try:
         theta, _, _ = flatness_2d(ref.a, zero if ref.j is None else ref.j,
@@ -246,22 +322,21 @@ def _reference_theta(log, g):
     return np.asarray(theta)
 
 
-def _theta_panels(ax_theta, ax_omega, result):
+def _theta_panels(ax_theta, ax_omega, log, ref, dropped):
     from .. import Quadrotor_2D
-    log = result.log
     ax_theta.plot(log.t, log.attitude, color="tab:purple", label="theta")
-    theta_ref = _reference_theta(log, Quadrotor_2D().g)
+    theta_ref = _reference_theta(ref, Quadrotor_2D().g)
     if theta_ref is not None:
-        ax_theta.plot(log.t, theta_ref, label="theta of the reference, -atan2(a_x,d, a_y,d + g)",
-                      **DESIRED)
-    _time_axes(ax_theta, "theta (rad)")
-    _legend(ax_theta, ncol=2)
+        label = "theta of the reference, -atan2(a_x,d, a_y,d + g)"
+        ax_theta.plot(log.t, theta_ref, label=label, **DESIRED)
+        if "a" in dropped:
+            ax_theta.plot([], [], " ", label="(a_d not fed to the controller)")
+    _legend(ax_theta)
     ax_omega.plot(log.t, log.omega, color="tab:brown", label="omega")
     omega_d = np.broadcast_to(log.ref.omega_d, log.t.shape)
     if np.any(omega_d != 0):
         ax_omega.plot(log.t, omega_d, label="omega_d (flatness feed-forward)", **DESIRED)
-    _time_axes(ax_omega, "omega (rad/s)")
-    _legend(ax_omega, ncol=2)
+    _legend(ax_omega)
 
 
 def _desired_path(ax, p_d):
@@ -278,11 +353,7 @@ def _path_2d(ax, log):
     _desired_path(ax, log.ref.p)
     ax.plot(*log.p[0], "o", color="tab:green", label="start")
     ax.plot(*log.p[-1], "s", color="tab:red", label="end")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.grid(True, alpha=0.3)
-    _legend(ax, ncol=4)
+    _legend(ax)
 
 
 def _path_3d(ax, log):
@@ -292,27 +363,35 @@ def _path_3d(ax, log):
     ax.plot(*[[v] for v in p[0]], "o", color="tab:green", label="start")
     ax.plot(*[[v] for v in p[-1]], "s", color="tab:red", label="end")
     both = np.concatenate([p, p_d])
-    ax.set_box_aspect(np.maximum(np.ptp(both, axis=0), 0.4 * np.ptp(both, axis=0).max()),
-                      zoom=0.85)
-    from matplotlib.ticker import MaxNLocator
-    for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
-        axis.set_major_locator(MaxNLocator(4))
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_zlabel("z (m)")
-    ax.view_init(elev=25, azim=-60)
-    ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=4, fontsize="small",
-              frameon=False)
+    low, high = both.min(axis=0), both.max(axis=0)
+    span = np.maximum(high - low, 0.3 * (high - low).max() + 1e-9)
+    centre = (low + high) / 2
+    for setter, c, s in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), centre, span):
+        setter(c - 0.55 * s, c + 0.55 * s)
+    ax.set_box_aspect(span, zoom=0.92)
+    handles, labels = ax.get_legend_handles_labels()
+    ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 1.0), ncol=4,
+              fontsize=LEGEND_FONT, frameon=False, borderaxespad=0.0, columnspacing=1.0)
 
 
-def _disturbance_panels(axs, result):
-    log = result.log
+def _disturbance_panels(axs, log):
+    """d_hat per axis (raw faint, its 0.1 s mean solid) under the true d, dashed on top."""
     d = np.zeros((len(log.t), 3)) if log.d is None else log.d     # the d the run applied
     for i, (ax, name) in enumerate(zip(axs, "xyz")):
-        ax.plot(log.t, log.d_hat[:, i], color=AXIS_COLORS[i], label=f"d_hat_{name} (estimate)")
-        ax.plot(log.t, d[:, i], label=f"d_{name} (true)", **DESIRED)
-        _time_axes(ax, f"d_{name} (m/s²)")
-        _legend(ax, ncol=2)
+        ax.plot(log.t, d[:, i], label=f"d_{name} (true)", zorder=3,
+                **{**DESIRED, "linewidth": 1.6})
+        _noisy(ax, log.t, log.d_hat[:, i], AXIS_COLORS[i],
+               f"d_hat_{name} (estimate, {MEAN_WINDOW:g} s mean; raw faint)")
+        _legend(ax)
+
+
+def _figure_reference(run, log):
+    """The reference the figure shows: the full one, also where the run's controller was
+    given it without some terms (A-4 without a_d / v_d: the dropped terms still exist)."""
+    from ..trajectories import WithoutTerms
+    if isinstance(run.trajectory, WithoutTerms) and len(log.t):
+        return run.trajectory.trajectory.update(log.t), run.trajectory.terms
+    return log.ref, ()
 
 
 # ------------------------------------------------------------------ figures
@@ -322,75 +401,237 @@ def shows_disturbance(run):
                                     or run.disturbance != "none")
 
 
-def run_figure(result):
-    """The figure of one :class:`~aerial_mobility.course.experiments.Result` (not saved)."""
-    plt = _pyplot()
-    run, log = result.run, result.log
-    planar = run.vehicle == "2d"
-    extra = shows_disturbance(run)
-    rows = 3 + extra
-    fig = plt.figure(figsize=(14, 3.1 * rows + 0.9), layout="constrained")
-    grid = fig.add_gridspec(rows, 3)
-    names = ("x", "y") if planar else ("x", "y", "z")
-    for i, name in enumerate(names):
-        _position_panel(fig.add_subplot(grid[0, i]), result, i, name)
-    _vector_panel(fig.add_subplot(grid[1, 0]), log.t, log.v, [f"v{a}" for a in names],
-                  "velocity (m/s)", log.ref.v)
-    _rotor_panel(fig.add_subplot(grid[1, 1]), log, planar)
-    if planar:
-        _path_2d(fig.add_subplot(grid[0:2, 2]), log)
-        _theta_panels(fig.add_subplot(grid[2, 0]), fig.add_subplot(grid[2, 1]), result)
-        ax = fig.add_subplot(grid[2, 2])
-        ax.plot(log.t, np.linalg.norm(log.p - log.ref.p, axis=1), color="tab:red",
-                label="|p - p_d|")
-        _time_axes(ax, "position error (m)")
-        _legend(ax)
-    else:
-        _path_3d(fig.add_subplot(grid[1:3, 2], projection="3d"), log)
-        ax = fig.add_subplot(grid[2, 0])
-        for i, name in enumerate(("roll", "pitch", "yaw")):
-            ax.plot(log.t, log.attitude[:, i], color=AXIS_COLORS[i], label=name)
-        ax.plot(log.t, np.broadcast_to(log.ref.yaw, log.t.shape), label="yaw_d (desired)",
-                **DESIRED)
-        _time_axes(ax, "angle (rad)")
-        _legend(ax, ncol=4)
-        _vector_panel(fig.add_subplot(grid[2, 1]), log.t, log.omega,
-                      ["omega_x", "omega_y", "omega_z"], "body rate (rad/s)")
-        if extra:
-            _disturbance_panels([fig.add_subplot(grid[3, i]) for i in range(3)], result)
-    title = "\n".join(textwrap.wrap(figure_title(run), 120))
-    fig.suptitle(title, fontsize="large", fontweight="bold")
-    if log.diverged:
-        fig.text(0.5, 0.0, log.diverged, ha="center", va="bottom", color="crimson")
-    else:
-        fig.supxlabel(_metrics_line(result), fontsize="medium")
+def _new_figure(width, height, pyplot=False, layout=None):
+    """A figure of ``width`` x ``height`` in; through pyplot only when it is to be shown."""
+    if pyplot:
+        return _pyplot().figure(figsize=(width, height), layout=layout)
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=(width, height), layout=layout)
+    FigureCanvasAgg(fig)
     return fig
 
 
+class _Template:
+    """The panels of one kind of run figure (2D; 3D; 3D with the B-3 disturbance row), laid
+    out once: axes, labels, grids and tick locators. :meth:`clear` removes one run's data
+    so that the next run of a question is drawn into the same figure."""
+
+    def __init__(self, kind, pyplot=False):
+        from matplotlib.ticker import MaxNLocator
+        self.kind = kind
+        rows = 4 if kind == "3d+d" else 3
+        self.fig = fig = _new_figure(FIG_WIDTH, _height(rows), pyplot)
+        fig.set_dpi(DPI)
+        rect = lambda *a, **k: _rect(rows, *a, **k)
+        names = ("x", "y") if kind == "2d" else ("x", "y", "z")
+        ax = {}
+        for i, name in enumerate(names):
+            ax[name] = self._time_axes(rect(0, i), f"{name} (m)")
+        ax["v"] = self._time_axes(rect(1, 0), "velocity (m/s)")
+        ax["u"] = self._time_axes(rect(1, 1), "rotor force (N)")
+        if kind == "2d":
+            ax["path"] = fig.add_axes(rect(0, 2, rowspan=2), xlabel="x (m)", ylabel="y (m)")
+            ax["path"].grid(True, alpha=0.3)
+            ax["path"].set_aspect("equal", adjustable="datalim")
+            ax["theta"] = self._time_axes(rect(2, 0), "theta (rad)")
+            ax["omega"] = self._time_axes(rect(2, 1), "omega (rad/s)")
+            ax["error"] = self._time_axes(rect(2, 2), "position error (m)")
+        else:
+            x0, y0, w, h = rect(1, 2, rowspan=2, legend=False)
+            ax["path"] = path = fig.add_axes([x0 - 0.02, y0, w + 0.03, h], projection="3d")
+            for axis, label in zip((path.xaxis, path.yaxis, path.zaxis), ("x", "y", "z")):
+                axis.set_major_locator(MaxNLocator(3))
+                axis.set_label_text(f"{label} (m)")
+                axis.set_tick_params(labelsize="small", pad=1)
+                axis.labelpad = 6
+            path.view_init(elev=25, azim=-60)
+            ax["angle"] = self._time_axes(rect(2, 0), "angle (rad)")
+            ax["rate"] = self._time_axes(rect(2, 1), "body rate (rad/s)")
+            if kind == "3d+d":
+                for i, name in enumerate("xyz"):
+                    ax[f"d{name}"] = self._time_axes(rect(3, i), f"d_{name} (m/s²)")
+        self.axes = ax
+        self.title = fig.text(0.5, 1 - 0.12 / _height(rows), "", ha="center", va="top",
+                              fontsize="large", fontweight="bold")
+        self.footer = fig.text(0.5, 0.12 / _height(rows), "", ha="center", va="bottom",
+                               fontsize="medium")
+
+    def _time_axes(self, rect, ylabel):
+        from matplotlib.ticker import MaxNLocator
+        ax = self.fig.add_axes(rect, xlabel="time (s)", ylabel=ylabel)
+        ax.grid(True, alpha=0.3)
+        ax.yaxis.set_major_locator(MaxNLocator(6))
+        return ax
+
+    def clear(self):
+        """Remove the previous run's lines, spans, markers and legends."""
+        for ax in self.axes.values():
+            for artist in [*ax.lines, *ax.patches, *ax.collections, *ax.texts]:
+                artist.remove()
+            if ax.get_legend() is not None:
+                ax.get_legend().remove()
+        self.title.set_text("")
+        self.footer.set_text("")
+
+
+_TEMPLATES = {}                     # kind -> _Template: one per process, reused run after run
+
+
+def _kind(run):
+    return "2d" if run.vehicle == "2d" else "3d+d" if shows_disturbance(run) else "3d"
+
+
+def run_figure(result, reuse=False, pyplot=False):
+    """The figure of one :class:`~aerial_mobility.course.experiments.Result` (not saved).
+
+    ``reuse``: draw into this process's figure of the same kind (the previous run's
+    data is removed), instead of making a new one; ``pyplot``: a figure pyplot manages
+    (to be shown in a window)."""
+    from .. import Quadrotor, Quadrotor_2D
+    kind = _kind(result.run)
+    if reuse and not pyplot and kind in _TEMPLATES:
+        template = _TEMPLATES[kind]
+        template.clear()
+    else:
+        template = _Template(kind, pyplot)
+        if reuse and not pyplot:
+            _TEMPLATES[kind] = template
+    run, log, ax = result.run, result.log, template.axes
+    ref, dropped = _figure_reference(run, log)
+    planar = run.vehicle == "2d"
+    names = ("x", "y") if planar else ("x", "y", "z")
+    for i, name in enumerate(names):
+        _position_panel(ax[name], result, ref, i, name)
+    _vector_panel(ax["v"], log.t, log.v, [f"v{a}" for a in names], ref.v,
+                  "(v_d not fed to the controller)" if "v" in dropped else None)
+    vehicle = Quadrotor_2D() if planar else Quadrotor()
+    _rotor_panel(ax["u"], log, (vehicle.umin, vehicle.umax))
+    if planar:
+        _path_2d(ax["path"], log)
+        _theta_panels(ax["theta"], ax["omega"], log, ref, dropped)
+        ax["error"].plot(log.t, np.linalg.norm(log.p - log.ref.p, axis=1), color="tab:red",
+                         label="|p - p_d|")
+        _legend(ax["error"])
+    else:
+        _path_3d(ax["path"], log)
+        for i, name in enumerate(("roll", "pitch", "yaw")):
+            ax["angle"].plot(log.t, log.attitude[:, i], color=AXIS_COLORS[i], label=name)
+        ax["angle"].plot(log.t, np.broadcast_to(log.ref.yaw, log.t.shape),
+                         label="yaw_d (desired)", **DESIRED)
+        _legend(ax["angle"])
+        _vector_panel(ax["rate"], log.t, log.omega, ["omega_x", "omega_y", "omega_z"])
+        if template.kind == "3d+d":
+            _disturbance_panels([ax["dx"], ax["dy"], ax["dz"]], log)
+    for a in ax.values():
+        if a.name != "3d":
+            a.relim()
+            a.autoscale_view()
+    template.title.set_text(title_lines(run))
+    if log.diverged:
+        template.footer.set_text(log.diverged)
+        template.footer.set_color("crimson")
+    else:
+        template.footer.set_text(_metrics_line(result))
+        template.footer.set_color("black")
+    return template.fig
+
+
+def title_lines(run, width=110, omit=()):
+    """:func:`figure_title` on lines of at most ``width`` characters, broken only between
+    its phrases (never inside 'gains K_P=6 K_D=4 ...' or a vector)."""
+    head, words = _title_parts(run, omit)
+    lines, line = [], head
+    for i, word in enumerate(words):
+        piece = word + ("," if i < len(words) - 1 else "")
+        if len(line) + 1 + len(piece) > width and line != head:
+            lines.append(line)
+            line = piece
+        else:
+            line = f"{line} {piece}"
+    return "\n".join(lines + [line])
+
+
 def figure_path(run, directory=FIGURE_DIR):
-    return Path(directory) / f"{'2d' if run.vehicle == '2d' else '3d'}_q{run.question}_{run.variant}.png"
+    return Path(directory) / file_name(run)
+
+
+def file_name(run, suffix=""):
+    """``<2d|3d>_q<N>_<variant><suffix>.png``: the name of a run's files (figures, heat
+    maps, meshcat snapshots), the same however the run was selected."""
+    return f"{run.vehicle}_q{run.question}_{run.variant}{suffix}.png"
 
 
 def save(fig, path, close=False):
-    """Write ``fig`` as PNG atomically (a failure leaves the old file or none); close it
-    when asked or when no window can show it."""
+    """Write ``fig`` as PNG atomically (a failure leaves the old file or none), drawing it
+    once; close it when asked or when no window can show it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=DPI)
-    if close or matplotlib.get_backend().lower() == "agg":
-        _pyplot().close(fig)
+    if (close or matplotlib.get_backend().lower() == "agg") and "matplotlib.pyplot" in sys.modules:
+        _pyplot().close(fig)          # a no-op for a figure pyplot does not manage
     return path
 
 
-def plot_run(result, directory=FIGURE_DIR):
-    """Draw and save the figure of one Result; return the PNG path."""
-    return save(run_figure(result), figure_path(result.run, directory))
+def plot_run(result, directory=FIGURE_DIR, show=False):
+    """Draw and save the figure of one Result; return the PNG path. Without ``show`` the
+    figure of the previous run of the same kind is reused (and stays this process's)."""
+    return save(run_figure(result, reuse=not show, pyplot=show), figure_path(result.run, directory))
 
 
 def show():
     """Open the windows of all figures (only called with ``--show`` and a display)."""
     _pyplot().show()
+
+
+def _quiet_worker():
+    """Figure workers leave Ctrl-C to the main process (one line, no worker tracebacks)."""
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    use_backend(show=False)
+
+
+class Drawer:
+    """Draws and saves the figures of a question's runs, in worker processes while the
+    main process simulates the next run (Linux, several runs, more than one core), else
+    in this process when :meth:`paths` is asked (after the table is printed).
+
+    Use as a context manager: the workers are stopped on leaving it, also on an error.
+    """
+
+    def __init__(self, count, directory=FIGURE_DIR, show=False, workers=None):
+        cores = os.cpu_count() or 1
+        if workers is None:
+            workers = min(2, cores) if (count > 1 and not show and cores > 1
+                                         and sys.platform.startswith("linux")) else 0
+        show = show and display_available()
+        self.directory, self.show, self.pending, self.pool = directory, show, [], None
+        if workers:
+            import concurrent.futures
+            import multiprocessing
+            self.pool = concurrent.futures.ProcessPoolExecutor(
+                workers, multiprocessing.get_context("fork"), initializer=_quiet_worker)
+
+    def submit(self, result):
+        if self.pool is None:
+            self.pending.append(result)
+        else:
+            self.pending.append(self.pool.submit(plot_run, result, self.directory))
+
+    def paths(self):
+        """The PNG paths in the order the results were submitted (waits for the workers)."""
+        if self.pool is None:
+            return [plot_run(r, self.directory, self.show) for r in self.pending]
+        return [future.result() for future in self.pending]
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        if self.pool is not None:
+            self.pool.shutdown(wait=True, cancel_futures=exc[0] is not None)
+        return False
 
 
 # ------------------------------------------------------------------- sweeps
@@ -404,9 +645,8 @@ def _edges(values):
     return np.concatenate([[2 * values[0] - mid[0]], mid, [2 * values[-1] - mid[-1]]])
 
 
-def sweep_figure(result, run):
+def sweep_figure(result, run, show=False):
     """The heat map (two gains) or curve (one gain) of a sweep's mean metric (not saved)."""
-    plt = _pyplot()
     from matplotlib.patches import Patch, Rectangle
     from matplotlib.lines import Line2D
     label = {"rmse": "mean RMSE (m)", "rise_time": "mean rise time (s)",
@@ -415,7 +655,8 @@ def sweep_figure(result, run):
     metric_words = {"rmse": "RMSE", "rise_time": "rise time", "overshoot": "max overshoot"}[
         result.metric]
     unit = {"rmse": "m", "rise_time": "s", "overshoot": "%"}[result.metric]
-    fig, ax = plt.subplots(figsize=(8, 6.6), layout="constrained")
+    fig = _new_figure(8, 6.6, pyplot=show, layout="constrained")
+    ax = fig.add_subplot()
     best = result.best()
     n = result.n_seeds
     handles = []
@@ -476,8 +717,7 @@ def sweep_figure(result, run):
                                                        f"{metric_words} {result.mean[k]:.3g} {unit}"))
     if handles:
         fig.legend(handles=handles, loc="outside lower center", fontsize="small", frameon=False)
-    base = figure_title(run, omit=names)
-    title = ("\n".join(textwrap.wrap(base, 80)) + f"\nsweep of {' × '.join(names)}: mean {metric_words} "
+    title = (title_lines(run, 80, omit=names) + f"\nsweep of {' × '.join(names)}: mean {metric_words} "
              f"over {n} seed{'s' if n > 1 else ''} per cell")
     ax.set_title(title, fontsize="medium")
     return fig
@@ -490,10 +730,11 @@ def _gain_unit(name):
 
 def sweep_path(result, run, directory=FIGURE_DIR):
     names = "_".join(a.name for a in result.axes)
-    return (Path(directory)
-            / f"{run.vehicle}_q{run.question}_{run.variant}_sweep_{names}_{result.metric}.png")
+    return Path(directory) / file_name(run, f"_sweep_{names}_{result.metric}")
 
 
-def plot_sweep(result, run, directory=FIGURE_DIR):
+def plot_sweep(result, run, directory=FIGURE_DIR, show=False):
     """Draw and save a sweep's heat map or curve; return the PNG path."""
-    return save(sweep_figure(result, run), sweep_path(result, run, directory), close=True)
+    show = show and display_available()
+    return save(sweep_figure(result, run, show), sweep_path(result, run, directory),
+                close=not show)

@@ -1,7 +1,8 @@
 """The result tables: one row per run (variant, the parameters that differ, metrics),
 as aligned text for the terminal and as Markdown for the report.
 
-A row shows a metric as a number, as ``mean ± std`` over seeds, or as '—' where it
+The terminal table is cut into blocks of columns that fit 120 characters
+(:func:`terminal_table`). A row shows a metric as a number, as ``mean ± std`` over seeds, or as '—' where it
 does not apply (an axis without a step) or the run diverged.
 """
 import math
@@ -64,6 +65,25 @@ def text_table(header, rows):
     widths = [max(len(str(x)) for x in col) for col in zip(header, *rows)]
     line = lambda cells: "  ".join(str(c).ljust(w) for c, w in zip(cells, widths)).rstrip()
     return "\n".join([line(header), line(["-" * w for w in widths])] + [line(r) for r in rows])
+
+
+TERMINAL_WIDTH = 120      # characters: the terminal table is split into blocks that fit
+
+
+def terminal_table(header, rows, width=TERMINAL_WIDTH):
+    """:func:`text_table` in blocks of columns at most ``width`` characters wide, each
+    block led by the first column (the variant); JSON and the report keep one table."""
+    widths = [max(len(str(x)) for x in col) for col in zip(header, *rows)]
+    blocks, block, used = [], [], widths[0]
+    for j in range(1, len(header)):
+        if block and used + 2 + widths[j] > width:
+            blocks.append(block)
+            block, used = [], widths[0]
+        block.append(j)
+        used += 2 + widths[j]
+    blocks.append(block)
+    pick = lambda cells, block: [cells[0]] + [cells[j] for j in block]
+    return "\n\n".join(text_table(pick(header, b), [pick(r, b) for r in rows]) for b in blocks)
 
 
 def markdown_table(header, rows):
