@@ -15,6 +15,7 @@ disturbance d against its estimate d_hat per axis.
 Figures are always written to a file; a window opens only when asked and a
 display exists, so headless runs never block.
 """
+import functools
 import math
 import os
 import sys
@@ -29,6 +30,7 @@ from .runs import DEFAULT_TOTAL_TIME, GAIN_NAMES
 
 FIGURE_DIR = Path("figures")
 DPI = 100
+PNG_LEVEL = 3                # zlib level: about as small as the default 6, in half the time
 AXIS_COLORS = ("tab:blue", "tab:orange", "tab:green")
 ROTOR_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red")
 DESIRED = dict(color="black", linestyle=(0, (5, 3)), linewidth=1.2)    # every desired quantity
@@ -203,17 +205,30 @@ def _rect(rows, row, col, rowspan=1, colspan=1, legend=True):
     return [x0 / FIG_WIDTH, 1 - bottom / height, width / FIG_WIDTH, (bottom - top) / height]
 
 
-def _columns(labels, width=PANEL_WIDTH + 0.6 * COL_GAP):
-    """The most legend columns (fewest rows) whose estimated width fits ``width`` (in).
+@functools.lru_cache(maxsize=None)
+def _text_width(text):
+    """Width (in) of ``text`` in the legend font, measured with the font itself."""
+    from matplotlib.font_manager import FontProperties, findfont, get_font
+    font = get_font(findfont(FontProperties()))
+    font.set_size(LEGEND_FONT, 72)
+    font.set_text(text, 0.0)
+    return font.get_width_height()[0] / 64 / 72
 
-    A legend fills its columns top to bottom; a column is as wide as its longest entry
-    (handle, pad and text at about 0.62 em a character)."""
+
+def _columns(labels, width):
+    """The most legend columns (fewest rows) whose width fits ``width`` (in).
+
+    A legend fills its columns top to bottom, the first ``n % ncol`` columns one entry
+    longer (matplotlib's rule); a column is as wide as its longest entry (handle 2.2 em,
+    pad 0.8 em, the text), columns 1 em apart."""
     em = LEGEND_FONT / 72
-    entry = [(2.2 + 0.8) * em + 0.62 * em * len(s) for s in labels]
+    entry = [3.0 * em + 1.05 * _text_width(s) for s in labels]
     for ncol in range(len(labels), 1, -1):
-        rows = -(-len(labels) // ncol)
-        columns = [entry[j:j + rows] for j in range(0, len(entry), rows)]
-        if sum(max(c) for c in columns) + (len(columns) - 1) * 1.0 * em <= width:
+        rows, long = divmod(len(labels), ncol)
+        sizes = [rows + 1] * long + [rows] * (ncol - long)
+        starts = np.cumsum([0] + sizes)
+        columns = [entry[a:b] for a, b in zip(starts[:-1], starts[1:])]
+        if sum(max(c) for c in columns) + (ncol - 1) * em + 0.4 * em <= width:
             return ncol
     return 1
 
@@ -223,8 +238,16 @@ def _legend(ax):
     """The legend above the panel, outside the data, as many columns as fit its width."""
     handles, labels = ax.get_legend_handles_labels()
     ax.legend(handles, labels, loc="lower left", bbox_to_anchor=(0.0, 1.0),
-              ncol=_columns(labels), fontsize=LEGEND_FONT, frameon=False, borderaxespad=0.2,
+              ncol=_columns(labels, _legend_room(ax)), fontsize=LEGEND_FONT, frameon=False, borderaxespad=0.2,
               handlelength=2.2, columnspacing=1.0, handletextpad=0.8)
+
+
+def _legend_room(ax):
+    """Inches from the panel's left edge to the next panel's legend (or the figure's edge)."""
+    left = ax.get_position().x0 * FIG_WIDTH
+    if left + PANEL_WIDTH + COL_GAP < FIG_WIDTH - RIGHT:     # short of the next y label
+        return PANEL_WIDTH + 0.2
+    return FIG_WIDTH - left - 0.1
 
 
 def _moving_mean(y, n):
@@ -256,7 +279,7 @@ def _step_marks(ax, t, y, target, y0, rise, over, color):
     if rise is not None:
         t10 = t[np.flatnonzero((y - y0) / step >= 0.1)[0]]
         ax.axvspan(t10, t10 + rise, color=color, alpha=0.15, lw=0,
-                   label=f"rise time {rise:.2f} s (10 %-90 %)")
+                   label=f"rise time {rise:.2f} s (10-90 %)")
     if over is None:
         return
     if over > OVERSHOOT_MARKED:
@@ -265,7 +288,7 @@ def _step_marks(ax, t, y, target, y0, rise, over, color):
                 label=f"max overshoot {over:.1f} %")
     else:
         text = ("no overshoot (never passes the target)" if over == 0 else
-                f"max overshoot {over:.1f} % (under {OVERSHOOT_MARKED:g} %: not marked)")
+                f"overshoot {over:.1f} % (< {OVERSHOOT_MARKED:g} %: not marked)")
         ax.plot([], [], " ", label=text)
 
 
@@ -381,7 +404,7 @@ def _disturbance_panels(axs, log):
         ax.plot(log.t, d[:, i], label=f"d_{name} (true)", zorder=3,
                 **{**DESIRED, "linewidth": 1.6})
         _noisy(ax, log.t, log.d_hat[:, i], AXIS_COLORS[i],
-               f"d_hat_{name} (estimate, {MEAN_WINDOW:g} s mean; raw faint)")
+               f"d_hat_{name} (estimate: {MEAN_WINDOW:g} s mean, raw faint)")
         _legend(ax)
 
 
@@ -401,14 +424,53 @@ def shows_disturbance(run):
                                     or run.disturbance != "none")
 
 
+_TEXT_IMAGES = {}                   # (text, font, antialiased, dpi) -> its rendered image
+
+
+def _cached_draw_text(renderer, gc, x, y, s, prop, angle, ismath=False, mtext=None):
+    """``RendererAgg.draw_text`` with each string rendered once per process and then
+    blitted: tick labels, axis labels and legend entries repeat in every panel and every
+    run, and shaping and rendering them was most of a figure's drawing time. This is the
+    one-image text path of matplotlib <= 3.10; where it does not apply (math text, another
+    matplotlib) the stock method draws."""
+    from matplotlib.backends.backend_agg import RendererAgg, get_hinting_flag
+    try:
+        if ismath:
+            raise TypeError("math text")
+        key = (s, hash(prop), gc.get_antialiased(), renderer.dpi)
+        image = _TEXT_IMAGES.get(key)
+        if image is None:
+            font = renderer._prepare_font(prop)
+            font.set_text(s, 0, flags=get_hinting_flag())
+            font.draw_glyphs_to_bitmap(antialiased=gc.get_antialiased())
+            offset = font.get_bitmap_offset()
+            image = _TEXT_IMAGES[key] = (np.array(font.get_image()), font.get_descent() / 64,
+                                         offset[0] / 64, offset[1] / 64)
+        bitmap, descent, xo, yo = image
+        rad = math.radians(angle)
+        renderer._renderer.draw_text_image(bitmap, round(x + xo + descent * math.sin(rad)),
+                                           round(y + yo + descent * math.cos(rad)) + 1, angle, gc)
+    except (AttributeError, TypeError, ValueError):
+        RendererAgg.draw_text(renderer, gc, x, y, s, prop, angle, ismath, mtext)
+
+
 def _new_figure(width, height, pyplot=False, layout=None):
-    """A figure of ``width`` x ``height`` in; through pyplot only when it is to be shown."""
+    """A figure of ``width`` x ``height`` in; through pyplot only when it is to be shown,
+    else on an Agg canvas of its own (no pyplot import) that renders text once."""
     if pyplot:
         return _pyplot().figure(figsize=(width, height), layout=layout)
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+
+    class Canvas(FigureCanvasAgg):
+        def get_renderer(self, *args, **kwargs):
+            renderer = super().get_renderer(*args, **kwargs)
+            if "draw_text" not in vars(renderer):
+                renderer.draw_text = functools.partial(_cached_draw_text, renderer)
+            return renderer
+
     fig = Figure(figsize=(width, height), layout=layout)
-    FigureCanvasAgg(fig)
+    Canvas(fig)
     return fig
 
 
@@ -432,6 +494,7 @@ class _Template:
         ax["u"] = self._time_axes(rect(1, 1), "rotor force (N)")
         if kind == "2d":
             ax["path"] = fig.add_axes(rect(0, 2, rowspan=2), xlabel="x (m)", ylabel="y (m)")
+            _fixed_labels(ax["path"], rect(0, 2, rowspan=2), fig)
             ax["path"].grid(True, alpha=0.3)
             ax["path"].set_aspect("equal", adjustable="datalim")
             ax["theta"] = self._time_axes(rect(2, 0), "theta (rad)")
@@ -462,6 +525,8 @@ class _Template:
         ax = self.fig.add_axes(rect, xlabel="time (s)", ylabel=ylabel)
         ax.grid(True, alpha=0.3)
         ax.yaxis.set_major_locator(MaxNLocator(6))
+        ax.xaxis.set_major_locator(MaxNLocator(6, integer=True))
+        _fixed_labels(ax, rect, self.fig)
         return ax
 
     def clear(self):
@@ -473,6 +538,15 @@ class _Template:
                 ax.get_legend().remove()
         self.title.set_text("")
         self.footer.set_text("")
+
+
+def _fixed_labels(ax, rect, fig):
+    """Axis labels at a fixed distance from the panel (in), not placed by measuring the
+    tick labels at every draw: the x label under the tick band, the y label left of
+    tick labels of up to 7 characters."""
+    width, height = fig.get_size_inches()
+    ax.xaxis.set_label_coords(0.5, -0.36 / (rect[3] * height))
+    ax.yaxis.set_label_coords(-0.62 / (rect[2] * width), 0.5)
 
 
 _TEMPLATES = {}                     # kind -> _Template: one per process, reused run after run
@@ -568,7 +642,7 @@ def save(fig, path, close=False):
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=DPI)
+        fig.savefig(tmp, format="png", dpi=DPI, pil_kwargs={"compress_level": PNG_LEVEL})
     if (close or matplotlib.get_backend().lower() == "agg") and "matplotlib.pyplot" in sys.modules:
         _pyplot().close(fig)          # a no-op for a figure pyplot does not manage
     return path
