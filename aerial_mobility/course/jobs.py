@@ -92,7 +92,7 @@ def _figures(runs, outputs):
     if not outputs.plot:
         return contextlib.nullcontext()
     from . import plotting
-    return plotting.Drawer(len(runs), show=outputs.show)
+    return plotting.Drawer(runs, show=outputs.show)
 
 
 def _simulate(runs, seed, noise, drawer):

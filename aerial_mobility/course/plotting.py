@@ -454,6 +454,28 @@ def _cached_draw_text(renderer, gc, x, y, s, prop, angle, ismath=False, mtext=No
         RendererAgg.draw_text(renderer, gc, x, y, s, prop, angle, ismath, mtext)
 
 
+_FONT_HEIGHTS = {}                  # (font, dpi) -> (ascent, descent, line gap) in pixels
+
+
+def _font_height_metrics(renderer, prop):
+    """The font's ascent, descent and line gap (px) that matplotlib >= 3.11 reads from
+    the font's tables for every text it lays out, read once per font and size."""
+    from matplotlib.font_manager import fontManager, get_font
+    key = (hash(prop), renderer.dpi)
+    if key not in _FONT_HEIGHTS:
+        try:
+            font = get_font(fontManager._find_fonts_by_props(prop))
+            table = font.get_sfnt_table("OS/2") or {}
+            scale = prop.get_size_in_points() * renderer.dpi / 72 / font.get_sfnt_table(
+                "head")["unitsPerEm"]
+            _FONT_HEIGHTS[key] = (table["sTypoAscender"] * scale,
+                                  -table["sTypoDescender"] * scale,
+                                  table["sTypoLineGap"] * scale)
+        except (AttributeError, KeyError, TypeError):
+            _FONT_HEIGHTS[key] = (None, None, None)      # matplotlib measures the font
+    return _FONT_HEIGHTS[key]
+
+
 def _new_figure(width, height, pyplot=False, layout=None):
     """A figure of ``width`` x ``height`` in; through pyplot only when it is to be shown,
     else on an Agg canvas of its own (no pyplot import) that renders text once."""
@@ -467,6 +489,8 @@ def _new_figure(width, height, pyplot=False, layout=None):
             renderer = super().get_renderer(*args, **kwargs)
             if "draw_text" not in vars(renderer):
                 renderer.draw_text = functools.partial(_cached_draw_text, renderer)
+                renderer._get_font_height_metrics = functools.partial(_font_height_metrics,
+                                                                      renderer)
             return renderer
 
     fig = Figure(figsize=(width, height), layout=layout)
@@ -674,16 +698,20 @@ class Drawer:
     Use as a context manager: the workers are stopped on leaving it, also on an error.
     """
 
-    def __init__(self, count, directory=FIGURE_DIR, show=False, workers=None):
+    def __init__(self, runs, directory=FIGURE_DIR, show=False, workers=None):
         cores = os.cpu_count() or 1
-        if workers is None:
-            workers = min(2, cores) if (count > 1 and not show and cores > 1
-                                         and sys.platform.startswith("linux")) else 0
         show = show and display_available()
+        if workers is None:
+            workers = min(2, cores) if (len(runs) > 1 and not show and cores > 1
+                                         and sys.platform.startswith("linux")) else 0
         self.directory, self.show, self.pending, self.pool = directory, show, [], None
         if workers:
             import concurrent.futures
             import multiprocessing
+            for kind in {_kind(run) for run in runs}:     # made and drawn once before the
+                if kind not in _TEMPLATES:                # fork (fonts, the axes' text):
+                    _TEMPLATES[kind] = _Template(kind)    # every worker inherits them
+                    _TEMPLATES[kind].fig.canvas.draw()
             self.pool = concurrent.futures.ProcessPoolExecutor(
                 workers, multiprocessing.get_context("fork"), initializer=_quiet_worker)
 
