@@ -83,7 +83,7 @@ def test_figures_are_saved_with_question_and_variant_names(run, tmp_path):
 def test_3d_figure_is_named_by_variant(run, tmp_path):
     proc = run("quadrotor.py", "2", "--no-vis", "--task", "spiral", "--gains", "5", "3", "100", "20")
     assert proc.returncode == 0, proc.stderr
-    assert (tmp_path / "figures" / "3d_q2_spiral_yaw_zero_gains_5_3_100_20.png").exists()
+    assert (tmp_path / "figures" / "3d_q2_spiral_gains_5_3_100_20.png").exists()
 
 
 def test_help_explains_every_question(run):

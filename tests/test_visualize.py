@@ -32,7 +32,7 @@ def test_html_is_offline_and_holds_the_animation(html):
     commands = [umsgpack.unpackb(base64.b64decode(b64))
                 for b64 in re.findall(r'data:application/octet-binary;base64,([A-Za-z0-9+/=]+)', html)]
     [animation] = [c for c in commands if c["type"] == "set_animation"]
-    base = "/meshcat/runs/setpoint_yaw_zero_gains_6_4_150_25_T3"   # 3 s: not the default horizon
+    base = "/meshcat/runs/setpoint_yaw_zero_T3"   # 3 s: not the default horizon
     clips = {a["path"]: a["clip"] for a in animation["animations"]}
     keys = clips[base + "/quad"]["tracks"][0]["keys"]
     trail = sorted(p for p in clips if p.startswith(base + "/trail/"))

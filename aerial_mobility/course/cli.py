@@ -134,10 +134,11 @@ def translate(parser, vehicle, args):
         except ValueError as exc:
             parser.error(f"argument {option}: cannot write there: {exc}")
     if args.question > 1:
-        try:
-            files.check_backend()               # before matplotlib reads MPLBACKEND
+        try:                                    # before matplotlib reads MPLBACKEND (it is
+            files.check_backend()               # then imported without it: no traceback)
         except ValueError as exc:
-            parser.error(str(exc))
+            if not args.no_plot:                # with --no-plot no backend is ever used
+                parser.error(f"{exc}; or add --no-plot")
     if not args.no_plot and args.question > 1:
         from .plotting import FIGURE_DIR
         try:

@@ -10,9 +10,11 @@ order (:func:`all_runs_2d`, :func:`all_runs_3d`), and the builders ``q2_2d`` ...
 computes its metrics; :func:`execute_seeds` does so for several seeds as one
 batch. A :class:`Summary` is what a table row and a JSON entry show.
 """
+import functools
+import hashlib
 import math
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -21,7 +23,7 @@ from ..validation import MAX_TOTAL_TIME
 from .runs import CONTROLLERS as CONTROLLER_NAMES
 from .runs import (AXES, BEST_KI, CONSTANT_DISTURBANCE, DEFAULT_SEED, DISTURBANCES,  # noqa: F401
                    GAIN_NAMES, GAINS_2D, GAINS_3D, KI_VALUES, L1_DEFAULTS, LQR_Q, LQR_R, Run,
-                   VEHICLES, constant_disturbance, make_robot, null_metrics,
+                   VEHICLES, constant_disturbance, make_robot, null_metrics, slug,
                    time_variant_disturbance)
 from .simulation import CONTROLLERS, simulate
 
@@ -238,9 +240,10 @@ def all_runs_2d(question):
             q3_2d(controller="cascaded", theta0=math.pi / 3, name="cascaded_theta0_pi_3"),
         ]
     if question == 4:
-        return [q4_2d(), q4_2d(no_ad=True), q4_2d(no_ad=True, no_vd=True)]
+        return [q4_2d(name="figure8_full"), q4_2d(no_ad=True, name="figure8_without_a_d"),
+                q4_2d(no_ad=True, no_vd=True, name="figure8_without_a_d_and_v_d")]
     if question == 5:
-        return [q5_2d(ref, ff, T) for T in (2 * math.pi, 2.0)
+        return [q5_2d(ref, ff, T, name=f"{ref}_{ff}_T{T:.3g}") for T in (2 * math.pi, 2.0)
                 for ref, ff in (("poly", "flat"), ("naive", "zero"), ("poly", "zero"))]
     raise ValueError(f"question must be 2..5 for 2d.py, got {question}")
 
@@ -282,7 +285,70 @@ BUILDERS = {("2d", 2): q2_2d, ("2d", 3): q3_2d, ("2d", 4): q4_2d, ("2d", 5): q5_
 
 def question_runs(vehicle, question, options=None, single=False):
     """The runs of a question: all of them, or the one the variant ``options`` describe
-    (``single``: that one even without options, e.g. the base run of a sweep)."""
+    (``single``: that one even without options, e.g. the base run of a sweep), named
+    by :func:`variant_name` (the cells of a sweep keep the name of its base run)."""
     if not options and not single:
         return all_runs_2d(question) if vehicle == "2d" else all_runs_3d(question)
-    return [BUILDERS[vehicle, question](**options)]
+    run = BUILDERS[vehicle, question](**(options or {}))
+    return [replace(run, name=variant_name(run))]
+
+
+# ------------------------------------------------------------------ names
+#: The parameters always in a derived name (the others only where they differ from the
+#: question's default run), in the order the name lists them.
+NAMED = {("2d", 2): ("setpoint", "gains"), ("2d", 3): ("controller", "setpoint"),
+         ("2d", 4): ("reference",), ("2d", 5): ("reference", "feedforward", "T"),
+         ("3d", 2): ("task",), ("3d", 3): ("task", "disturbance", "controller")}
+MAX_NAME = 39          # characters: with '3d_q3_' and the longest suffix a file name is < 80
+
+
+@functools.lru_cache(maxsize=512)
+def variant_name(run):
+    """The name of a run in tables, JSON and file names, from what was run.
+
+    A run that is one of its question's experiments (the same fields, whatever the
+    horizon) gets that experiment's name (``spiral_tuned``), however it was selected;
+    any other run a name made of the question's own parameters (:data:`NAMED`) and
+    those that differ from the question's default run, e.g. ``setpoint_2_1_tuned`` or
+    ``spiral_gains_8_4_150_25``. A name longer than :data:`MAX_NAME` characters keeps
+    its first 32 and ends in 6 hex digits of a hash of the whole name.
+    """
+    key = replace(run, name=None, swept=(),
+                  **({} if (run.vehicle, run.question) == ("2d", 5) else {"total_time": None}))
+    for known in question_runs(run.vehicle, run.question):
+        if replace(known, name=None) == key:
+            return known.name
+    default = BUILDERS[run.vehicle, run.question]().params
+    named = NAMED[run.vehicle, run.question]
+    parts = []
+    for k in named + tuple(k for k in run.params if k not in named):
+        value = run.params.get(k)
+        if (value is not None and k not in run.swept and k != "total_time"
+                and (k in named or value != default.get(k))):
+            parts.append(_name_part(run, k, value))
+    name = slug("_".join(p for p in parts if p))
+    if len(name) > MAX_NAME:
+        name = name[:32] + "_" + hashlib.sha1(name.encode()).hexdigest()[:6]
+    return name
+
+
+def _name_part(run, key, value):
+    numbers = lambda values: "_".join(f"{v:g}" for v in values)
+    if key == "gains":
+        sets = GAINS_2D if run.vehicle == "2d" else GAINS_3D
+        return next((n for n, g in sets.items() if tuple(value) == g), "gains_" + numbers(value))
+    if key == "setpoint":
+        return "setpoint_" + numbers(value)
+    if key in ("Q", "R"):
+        return f"{key}_" + numbers(value)
+    if key == "controller" and value == "integral" and run.question == 3 and run.vehicle == "3d":
+        return f"ki_{run.K_I:g}"
+    if key == "K_I":
+        return "" if "controller" in NAMED[run.vehicle, run.question] else f"ki_{value:g}"
+    if key == "T":
+        return f"T{value:.3g}"
+    if key in ("yaw", "theta0"):
+        return f"{key}_{value:g}" if key == "theta0" else f"yaw_{value}"
+    if key in ("A_s", "lpf_alpha"):
+        return f"{'As' if key == 'A_s' else 'alpha'}_{value:g}"
+    return str(value).replace(" ", "_")

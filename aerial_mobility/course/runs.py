@@ -272,25 +272,16 @@ class Run:
 
     @property
     def variant(self):
-        """The run's name in tables, JSON and file names."""
+        """The run's name in tables, JSON and file names: its ``name`` (the catalogue's, or
+        the one :func:`~aerial_mobility.course.experiments.variant_name` gives it from what
+        was run), a non-default horizon (``_T3``) and a sweep cell's gains (``_K_P_6``)."""
         horizon = ("" if math.isclose(self.total_time, DEFAULT_TOTAL_TIME[self.vehicle])
                    or self.question == 5 else f"_T{self.total_time:.4g}")
         cell = "".join(f"_{k}_{self.gain(k):g}" for k in self.swept)
         if self.name:
             return slug(self.name + horizon + cell)
-        p = self.params
-        if (self.vehicle, self.question) == ("2d", 2):
-            text = f"setpoint_{fmt(p['setpoint'])}_gains_{fmt(p['gains'])}"
-        elif (self.vehicle, self.question) == ("2d", 4):
-            text = "figure8_" + p["reference"]
-        elif (self.vehicle, self.question) == ("2d", 5):
-            text = f"{self.path}_{self.feedforward or 'zero'}_T{self.total_time:.3g}"
-        elif (self.vehicle, self.question) == ("3d", 2):
-            text = f"{self.path}_yaw_{p['yaw']}_gains_{fmt(p['gains'])}"
-        else:
-            text = "_".join(f"{k}_{param_text(v)}" for k, v in p.items()
-                            if k != "total_time" and k not in self.swept)
-        return slug(text + horizon + cell)
+        from .experiments import variant_name      # the names know the question catalogue
+        return slug(variant_name(self) + horizon + cell)
 
 
 def make_robot(run, seed=None, noise=True):

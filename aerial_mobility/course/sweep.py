@@ -130,9 +130,18 @@ def run_sweep(run, axes, n_seeds, seed, metric):
 
 
 def describe_best(result, unit):
+    """The best cell in words; where no cell has a value, why (every copy diverged, or
+    the metric is undefined in every copy that finished: a response that never reaches
+    90 % of its step has no rise time)."""
     index = result.best()
     if index is None:
-        return "sweep: every cell diverged"
+        copies, diverged = result.diverged.size * result.n_seeds, int(result.diverged.sum())
+        if diverged == copies:
+            return "sweep: every cell diverged"
+        why = ("the response never reaches 90 % of its step" if result.metric == "rise_time"
+               else f"the {result.metric} is undefined")
+        return (f"sweep: no cell has a {result.metric.replace('_', ' ')}: in every copy that "
+                f"finished ({copies - diverged} of {copies}) {why}; nothing to compare")
     where = ", ".join(f"{a.name} = {a.values[i]:.4g}" for a, i in zip(result.axes, index))
     label = {"rmse": "RMSE", "rise_time": "rise time", "overshoot": "overshoot"}[result.metric]
     return (f"best cell: {where}: {label} {result.mean[index]:.4g} ± {result.std[index]:.2g} "
