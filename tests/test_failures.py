@@ -92,6 +92,34 @@ def test_invalid_mplbackend_is_one_line(tmp_path):
                           timeout=120)
     assert proc.returncode == 2
     assert "MPLBACKEND='no-such-backend'" in one_line(proc)
+    assert not (tmp_path / "figures").exists()
+
+
+@pytest.mark.uses("A2")
+def test_invalid_mplbackend_is_no_matter_with_no_plot(tmp_path):
+    """Nothing is drawn: the run goes ahead (matplotlib, imported by python-control, never
+    reads the bad value) and prints its table."""
+    env = dict(os.environ, MPLBACKEND="nonsense", PYTHONPATH=str(ROOT))
+    proc = subprocess.run([sys.executable, str(ROOT / "2d.py"), "2", *FAST], cwd=tmp_path,
+                          env=env, capture_output=True, text=True, stdin=subprocess.DEVNULL,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == ""
+    assert "setpoint_1_1_tuned" in proc.stdout and not (tmp_path / "figures").exists()
+
+
+@pytest.mark.uses("A2")
+def test_a_sweep_without_any_rise_says_so_not_diverged(tmp_path):
+    """K_P = 0: no position feedback, the response never rises; nothing diverged."""
+    env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT))
+    proc = subprocess.run([sys.executable, str(ROOT / "2d.py"), "2", "--setpoint", "1", "1",
+                           "--sweep", "K_P=0:0:1", "--seeds", "2", "--no-plot", "--no-vis",
+                           "--total-time", "1"], cwd=tmp_path, env=env, capture_output=True,
+                          text=True, stdin=subprocess.DEVNULL, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "diverged" not in proc.stdout + proc.stderr
+    assert ("sweep: no cell has a rise time: in every copy that finished (2 of 2) the response "
+            "never reaches 90 % of its step; nothing to compare") in proc.stdout
 
 
 def test_an_interrupted_write_leaves_the_old_file(tmp_path):

@@ -2,6 +2,7 @@
 apart, rise time / overshoot marked, the B-3 disturbance panels, the sweep heat map."""
 import math
 import os
+import re
 
 import matplotlib
 
@@ -61,8 +62,9 @@ def test_2d_setpoint_figure_has_units_apart_desired_lines_and_step_marks(setpoin
         labels = [h.get_label() for h in ax.get_legend().legend_handles]
         rise = setpoint_2d.metrics["rise_time"][name]
         over = setpoint_2d.metrics["overshoot_pct"][name]
-        assert f"rise time {rise:.2f} s (10 %-90 %)" in labels
-        assert f"max overshoot {over:.1f} %" in labels
+        assert f"rise time {rise:.2f} s (10-90 %)" in labels
+        assert (f"max overshoot {over:.1f} %" if over > plotting.OVERSHOOT_MARKED
+                else f"overshoot {over:.1f} % (< 1 %: not marked)") in labels
         [span] = [p for p in ax.patches]
         x0, x1 = span.get_x(), span.get_x() + span.get_width()
         assert x1 - x0 == pytest.approx(rise)
@@ -105,7 +107,7 @@ def test_b3_figure_shows_the_disturbance_against_its_estimate(tmp_path):
     for i, name in enumerate("xyz"):
         ax = titles[f"d_{name} (m/s²)"]
         [true] = [line for line in ax.get_lines() if dashed(line)]
-        [estimate] = [line for line in ax.get_lines() if not dashed(line)]
+        [estimate] = [line for line in ax.get_lines() if line.get_label().startswith("d_hat")]
         np.testing.assert_allclose(true.get_ydata(), ex.CONSTANT_DISTURBANCE[i])
         # the integral estimate has converged onto the true value by the end of the run
         assert estimate.get_ydata()[-1] == pytest.approx(ex.CONSTANT_DISTURBANCE[i], abs=0.06)
@@ -143,7 +145,7 @@ def test_sweep_heat_map_names_the_swept_gains_and_marks_diverged_and_best_cells(
     assert any(label.startswith(f"best: K_P = 10, K_D = 4: RMSE {result.mean[1, 1]:.3g} m")
                for label in labels)
     path = plotting.plot_sweep(result, run, tmp_path)
-    assert path.name == "3d_q2_spiral_yaw_zero_gains_6_4_150_25_sweep_K_P_K_D_rmse.png"
+    assert path.name == "3d_q2_spiral_tuned_sweep_K_P_K_D_rmse.png"      # the run's one name
 
 
 def test_a2_figure_needs_no_a5_stub(setpoint_2d, monkeypatch):
@@ -158,3 +160,265 @@ def test_a2_figure_needs_no_a5_stub(setpoint_2d, monkeypatch):
     [ax] = [ax for ax in fig.axes if ax.get_ylabel() == "theta (rad)"]
     assert [line.get_label() for line in ax.get_lines()] == ["theta"]
     plotting._pyplot().close(fig)
+
+
+# --------------------------------------------------------------- issue 18: right in every panel
+from matplotlib.transforms import Bbox
+
+from aerial_mobility.course import tables
+from aerial_mobility.trajectories import Figure8, flatness_2d
+
+
+@pytest.fixture(scope="module")
+def spiral_l1():                    # B-3's noisiest figure: L1 control, time-variant d
+    return ex.execute(ex.question_runs("3d", 3, {"task": "spiral", "controller": "l1",
+                                                 "disturbance": "time"})[0], seed=0)
+
+
+@pytest.fixture(scope="module")
+def spiral():
+    return ex.execute(ex.question_runs("3d", 2, {"task": "spiral"})[0], seed=0)
+
+
+def drawn(result, reuse=False):
+    fig = plotting.run_figure(result, reuse=reuse)
+    fig.canvas.draw()
+    return fig, fig.canvas.get_renderer()
+
+
+def visible_tick_labels(axis):
+    """The tick labels drawn: ticks inside the view interval, with text."""
+    lo, hi = sorted(axis.get_view_interval())
+    eps = 1e-9 * (hi - lo)
+    return [t.label1 for t in axis.get_major_ticks()
+            if lo - eps <= t.get_loc() <= hi + eps and t.label1.get_visible() and t.label1.get_text()]
+
+
+def boxes(texts, renderer):
+    return [t.get_window_extent(renderer) for t in texts]
+
+
+def assert_apart(named_boxes):
+    """No two of the (name, Bbox) pairs overlap."""
+    for i, (a, box_a) in enumerate(named_boxes):
+        for b, box_b in named_boxes[i + 1:]:
+            assert not box_a.overlaps(box_b), f"{a!r} overlaps {b!r}"
+
+
+def inside(inner, outer, tol=1.0):
+    return (inner.x0 >= outer.x0 - tol and inner.y0 >= outer.y0 - tol
+            and inner.x1 <= outer.x1 + tol and inner.y1 <= outer.y1 + tol)
+
+
+def test_3d_path_panel_is_large_and_its_labels_do_not_collide(spiral):
+    fig, renderer = drawn(spiral)
+    [ax] = [a for a in fig.axes if a.name == "3d"]
+    area = ax.get_window_extent(renderer)
+    assert area.width >= 0.28 * fig.bbox.width and area.height >= 0.33 * fig.bbox.height
+    texts = [label for axis in (ax.xaxis, ax.yaxis, ax.zaxis) for label in visible_tick_labels(axis)]
+    texts += [axis.label for axis in (ax.xaxis, ax.yaxis, ax.zaxis)]
+    assert {t.get_text() for t in texts} >= {"x (m)", "y (m)", "z (m)"}
+    assert len(texts) >= 3 + 6
+    assert_apart([(t.get_text(), box) for t, box in zip(texts, boxes(texts, renderer))])
+    legend = ax.get_legend().get_window_extent(renderer)
+    assert inside(legend, area) and inside(legend, fig.bbox)          # next to its panel
+    assert all(inside(box, fig.bbox) for box in boxes(texts, renderer))
+
+
+@pytest.mark.parametrize("which", ["setpoint_2d", "poly_2d", "spiral_l1"])
+def test_legends_inside_the_figure_and_tick_labels_apart(which, setpoint_2d, spiral_l1):
+    result = {"setpoint_2d": lambda: setpoint_2d, "spiral_l1": lambda: spiral_l1,
+              "poly_2d": lambda: ex.execute(ex.q5_2d("poly", "zero"), seed=0)}[which]()
+    fig, renderer = drawn(result)
+    title = [t for t in fig.texts if t.get_text().startswith("Part ")]
+    assert len(title) == 1 and inside(title[0].get_window_extent(renderer), fig.bbox)
+    legends = [(ax.get_ylabel() or "3d", ax.get_legend().get_window_extent(renderer))
+               for ax in fig.axes if ax.get_legend() is not None]
+    assert len(legends) == len(fig.axes)                              # every panel has one
+    for name, box in legends:
+        assert inside(box, fig.bbox), name
+        for other in fig.axes:                                        # clear of other panels
+            if (other.get_ylabel() or "3d") != name:
+                assert not box.overlaps(other.get_window_extent(renderer)), (name, other.get_ylabel())
+        assert not box.overlaps(title[0].get_window_extent(renderer)), name
+    assert_apart(legends)
+    for ax in fig.axes:
+        if ax.name == "3d":
+            continue
+        for axis, label in ((ax.xaxis, ax.xaxis.label), (ax.yaxis, ax.yaxis.label)):
+            ticks = visible_tick_labels(axis)
+            assert len(ticks) >= 3, ax.get_ylabel()
+            named = [(t.get_text(), b) for t, b in zip(ticks, boxes(ticks, renderer))]
+            assert_apart(named + [(label.get_text(), label.get_window_extent(renderer))])
+
+
+def test_a4_without_a_d_and_v_d_shows_the_reference_the_controller_ignores():
+    result = ex.execute(ex.question_runs("2d", 4, {"no_ad": True, "no_vd": True})[0], noise=False)
+    assert result.run.variant == "figure8_without_a_d_and_v_d"
+    assert not result.log.ref.v.any()                 # the controller was given no v_d
+    fig = plotting.run_figure(result)
+    t = result.log.t
+    full = Figure8().update(t)
+    [v] = [ax for ax in fig.axes if ax.get_ylabel() == "velocity (m/s)"]
+    dashed_v = [line for line in v.get_lines() if dashed(line) and len(line.get_ydata())]
+    assert len(dashed_v) == 2
+    for i, line in enumerate(dashed_v):
+        np.testing.assert_allclose(line.get_ydata(), full.v[:, i], atol=1e-12)
+    assert any("not fed to the controller" in text.get_text()
+               for text in v.get_legend().get_texts())
+    [theta] = [ax for ax in fig.axes if ax.get_ylabel() == "theta (rad)"]
+    [line] = [line for line in theta.get_lines() if dashed(line)]
+    expected = flatness_2d(full.a, full.j, full.s, 9.81)[0]
+    np.testing.assert_allclose(line.get_ydata(), expected, atol=1e-9)
+    assert np.ptp(line.get_ydata()) > 0.1             # the figure-8's tilt, not zero
+
+
+def overshoot_marks(ax):
+    return [line for line in ax.get_lines() if line.get_marker() in ("^", "v")]
+
+
+def test_overshoot_only_where_a_step_exists_and_the_response_passes_the_target():
+    results = [ex.execute(run, seed=0) for run in ex.question_runs("2d", 5)]
+    results.append(ex.execute(ex.q2_2d((1.0, 0.0), ex.GAINS_2D["soft"]), seed=0))
+    seen = {"marked": 0, "small": 0}
+    for result in results:
+        fig = plotting.run_figure(result)
+        panels = {ax.get_ylabel(): ax for ax in fig.axes}
+        for i, name in enumerate("xy"):
+            ax, y = panels[f"{name} (m)"], result.log.p[:, i]
+            over = result.metrics["overshoot_pct"][name]
+            labels = [text.get_text() for text in ax.get_legend().get_texts()]
+            target, y0 = result.run.trajectory.step_target[i], y[0]
+            if target == y0:                                      # no step: nothing at all
+                assert over is None and not overshoot_marks(ax)
+                assert not any("overshoot" in label for label in labels)
+                continue
+            assert over >= 0                                     # never a negative overshoot
+            beyond = np.sign(target - y0) * (y - target)
+            assert over == pytest.approx(100 * max(beyond.max(), 0) / abs(target - y0))
+            marks = overshoot_marks(ax)
+            if over > plotting.OVERSHOOT_MARKED:
+                [mark] = marks
+                k = int(np.argmax(beyond))
+                assert (mark.get_xdata()[0], mark.get_ydata()[0]) == (result.log.t[k], y[k])
+                assert beyond[k] > 0                             # it passes the target there
+                assert (f"max overshoot {over:.1f} %" if over > plotting.OVERSHOOT_MARKED
+                else f"overshoot {over:.1f} % (< 1 %: not marked)") in labels
+                seen["marked"] += 1
+            else:
+                assert marks == [], (result.run.variant, over)
+                assert any(label.startswith("no overshoot" if over == 0 else
+                                            f"overshoot {over:.1f} % (< 1 %") for label in labels)
+                seen["small"] += 1
+    assert seen["marked"] >= 2 and seen["small"] >= 2           # both cases were checked
+
+
+def test_noisy_rotor_forces_and_d_hat_are_drawn_as_means_over_faint_samples(spiral_l1):
+    fig = plotting.run_figure(spiral_l1)
+    log, n = spiral_l1.log, plotting._window(spiral_l1.log.t)
+    assert n == 10                                                # 0.1 s at dt = 0.01 s
+    panels = {ax.get_ylabel(): ax for ax in fig.axes}
+    rotors = panels["rotor force (N)"]
+    solid = {line.get_label(): line for line in rotors.get_lines() if line.get_label() in
+             ("u1", "u2", "u3", "u4")}
+    faint = [line for line in rotors.get_lines() if (line.get_alpha() or 1) <= 0.35
+             and len(line.get_ydata())]
+    assert sorted(solid) == ["u1", "u2", "u3", "u4"] and len(faint) == 4
+    for i in range(4):
+        mean = solid[f"u{i + 1}"].get_ydata()
+        np.testing.assert_allclose(mean[50:-50], np.convolve(log.u[:, i], np.ones(n) / n,
+                                                             "valid")[45:45 + len(mean) - 100])
+        assert np.std(np.diff(mean)) < 0.4 * np.std(np.diff(log.u[:, i]))   # apart, not a band
+    for i, name in enumerate("xyz"):
+        ax = panels[f"d_{name} (m/s²)"]
+        [true] = [line for line in ax.get_lines() if dashed(line)]
+        np.testing.assert_allclose(true.get_ydata(), log.d[:, i])
+        assert all(true.get_zorder() > line.get_zorder() for line in ax.get_lines()
+                   if line is not true)                           # d on top of the estimate
+        assert any((line.get_alpha() or 1) <= 0.35 for line in ax.get_lines())
+
+
+def test_titles_break_between_phrases_and_fit_the_figure(spiral_l1):
+    run = spiral_l1.run
+    lines = plotting.title_lines(run).split("\n")
+    assert len(lines) == 2 and all(len(line) <= 110 for line in lines)
+    assert " ".join(lines) == plotting.figure_title(run)
+    assert any("gains K_P=6 K_D=4 K_Ptau=150 K_Dtau=25" in line for line in lines)
+    assert any("d = [0.5, sin t, cos(√2 t)] m/s²" in line for line in lines)
+    fig, renderer = drawn(spiral_l1)
+    [title] = [t for t in fig.texts if t.get_text().startswith("Part ")]
+    assert title.get_text() == "\n".join(lines)
+    assert inside(title.get_window_extent(renderer), fig.bbox)
+
+
+def test_a_reused_figure_shows_only_the_new_run(setpoint_2d):
+    poly = ex.execute(ex.q5_2d("poly", "flat"), seed=0)
+    plotting.run_figure(setpoint_2d, reuse=True)
+    reused = plotting.run_figure(poly, reuse=True)
+    again = plotting.run_figure(setpoint_2d, reuse=True)
+    assert again is reused                                        # one figure per kind
+    fresh = plotting.run_figure(setpoint_2d)
+    assert fresh is not reused
+    for a, b in zip(again.axes, fresh.axes):
+        assert a.get_ylabel() == b.get_ylabel()
+        assert [line.get_label() for line in a.get_lines()] == [line.get_label() for line in b.get_lines()]
+        for la, lb in zip(a.get_lines(), b.get_lines()):
+            np.testing.assert_array_equal(la.get_ydata(), lb.get_ydata())
+        assert len(a.patches) == len(b.patches)
+        assert ([t.get_text() for t in a.get_legend().get_texts()]
+                == [t.get_text() for t in b.get_legend().get_texts()])
+        if a.name != "3d":
+            np.testing.assert_allclose(a.get_ylim(), b.get_ylim())
+    assert [t.get_text() for t in again.texts] == [t.get_text() for t in fresh.texts]
+
+
+def test_one_name_per_run_whichever_way_it_was_selected():
+    picked = {("3d", 2, "spiral_tuned"): {"task": "spiral"},
+              ("3d", 3, "spiral_time_l1"): {"task": "spiral", "controller": "l1",
+                                            "disturbance": "time"},
+              ("2d", 2, "setpoint_1_0_tuned"): {"setpoint": (1.0, 0.0)},
+              ("2d", 4, "figure8_without_a_d_and_v_d"): {"no_ad": True, "no_vd": True},
+              ("2d", 5, "naive_zero_T2"): {"reference": "naive", "feedforward": "zero",
+                                           "total_time": 2.0}}
+    for (vehicle, q, name), options in picked.items():
+        [known] = [r for r in ex.question_runs(vehicle, q) if r.variant == name]
+        [chosen] = ex.question_runs(vehicle, q, options)
+        assert chosen.variant == name and chosen == known
+        assert plotting.figure_path(chosen) == plotting.figure_path(known)
+    # any other run: named by its question's parameters and what differs from the default
+    [other] = ex.question_runs("3d", 2, {"task": "spiral", "gains": (8, 4, 150, 25)})
+    assert other.variant == "spiral_gains_8_4_150_25"
+    [longest] = ex.question_runs("3d", 3, {"task": "spiral", "controller": "l1",
+                                           "disturbance": "time", "A_s": -1.25,
+                                           "lpf_alpha": 0.55, "gains": (8.5, 4.25, 150, 25.5),
+                                           "total_time": 3.5})
+    assert len(longest.variant) <= ex.MAX_NAME + len("_T3.5")
+    every = [r for v, qs in (("2d", (2, 3, 4, 5)), ("3d", (2, 3))) for q in qs
+             for r in ex.question_runs(v, q)] + [longest]
+    assert len({(r.vehicle, r.question, r.variant) for r in every}) == len(every)   # unique
+    for run in every:
+        result = sweep.SweepResult([sweep.Axis("K_Ptau", np.ones(1)),
+                                    sweep.Axis("K_Dtau", np.ones(1))], "overshoot",
+                                   None, None, None, 1, [])
+        names = [plotting.figure_path(run).name, plotting.sweep_path(result, run).name,
+                 plotting.file_name(run, "_meshcat_t10.00")]
+        assert all(len(n) < 80 for n in names), names
+
+
+def test_terminal_tables_fit_120_columns_and_keep_every_column():
+    runs = [ex.replace(run, total_time=0.5) for run in ex.question_runs("3d", 3)]
+    summaries = [ex.execute_seeds(run, 2, 0) for run in runs]      # mean ± std cells: widest
+    header, rows = tables.table(summaries, "3d")
+    assert max(len(line) for line in tables.text_table(header, rows).splitlines()) > 120
+    text = tables.terminal_table(header, rows)
+    assert max(len(line) for line in text.splitlines()) <= 120
+    blocks = [block.splitlines() for block in text.split("\n\n")]
+    assert len(blocks) >= 2 and all(b[0].startswith("variant") for b in blocks)
+    assert all(len(b) == 2 + len(rows) for b in blocks)
+    shown = [cell for b in blocks for cell in re.split(r"\s{2,}", b[0].strip())]
+    assert sorted(shown) == sorted(["variant"] * (len(blocks) - 1) + header)
+    for row in rows:                                              # every cell, in some block
+        line = " ".join(b[2 + rows.index(row)] for b in blocks)
+        assert all(cell in line for cell in row)
+    markdown = tables.markdown_table(header, rows).splitlines()
+    assert markdown[0].count("|") == len(header) + 1              # the report: one table

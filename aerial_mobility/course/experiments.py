@@ -11,7 +11,6 @@ computes its metrics; :func:`execute_seeds` does so for several seeds as one
 batch. A :class:`Summary` is what a table row and a JSON entry show.
 """
 import functools
-import hashlib
 import math
 import sys
 from dataclasses import dataclass, replace
@@ -22,7 +21,8 @@ from .. import metrics
 from ..validation import MAX_TOTAL_TIME
 from .runs import CONTROLLERS as CONTROLLER_NAMES
 from .runs import (AXES, BEST_KI, CONSTANT_DISTURBANCE, DEFAULT_SEED, DISTURBANCES,  # noqa: F401
-                   GAIN_NAMES, GAINS_2D, GAINS_3D, KI_VALUES, L1_DEFAULTS, LQR_Q, LQR_R, Run,
+                   GAIN_NAMES, GAINS_2D, GAINS_3D, KI_VALUES, L1_DEFAULTS, LQR_Q, LQR_R,
+                   MAX_VARIANT, Run,
                    VEHICLES, constant_disturbance, make_robot, null_metrics, slug,
                    time_variant_disturbance)
 from .simulation import CONTROLLERS, simulate
@@ -299,7 +299,7 @@ def question_runs(vehicle, question, options=None, single=False):
 NAMED = {("2d", 2): ("setpoint", "gains"), ("2d", 3): ("controller", "setpoint"),
          ("2d", 4): ("reference",), ("2d", 5): ("reference", "feedforward", "T"),
          ("3d", 2): ("task",), ("3d", 3): ("task", "disturbance", "controller")}
-MAX_NAME = 39          # characters: with '3d_q3_' and the longest suffix a file name is < 80
+MAX_NAME = MAX_VARIANT      # characters (with the horizon): every file name is < 80
 
 
 @functools.lru_cache(maxsize=512)
@@ -310,8 +310,7 @@ def variant_name(run):
     horizon) gets that experiment's name (``spiral_tuned``), however it was selected;
     any other run a name made of the question's own parameters (:data:`NAMED`) and
     those that differ from the question's default run, e.g. ``setpoint_2_1_tuned`` or
-    ``spiral_gains_8_4_150_25``. A name longer than :data:`MAX_NAME` characters keeps
-    its first 32 and ends in 6 hex digits of a hash of the whole name.
+    ``spiral_gains_8_4_150_25`` (:attr:`Run.variant` cuts a long one).
     """
     key = replace(run, name=None, swept=(),
                   **({} if (run.vehicle, run.question) == ("2d", 5) else {"total_time": None}))
@@ -326,10 +325,7 @@ def variant_name(run):
         if (value is not None and k not in run.swept and k != "total_time"
                 and (k in named or value != default.get(k))):
             parts.append(_name_part(run, k, value))
-    name = slug("_".join(p for p in parts if p))
-    if len(name) > MAX_NAME:
-        name = name[:32] + "_" + hashlib.sha1(name.encode()).hexdigest()[:6]
-    return name
+    return slug("_".join(p for p in parts if p))
 
 
 def _name_part(run, key, value):

@@ -245,8 +245,8 @@ def _legend(ax):
 def _legend_room(ax):
     """Inches from the panel's left edge to the next panel's legend (or the figure's edge)."""
     left = ax.get_position().x0 * FIG_WIDTH
-    if left + PANEL_WIDTH + COL_GAP < FIG_WIDTH - RIGHT:     # short of the next y label
-        return PANEL_WIDTH + 0.2
+    if left + PANEL_WIDTH + COL_GAP < FIG_WIDTH - RIGHT:     # short of the next legend
+        return PANEL_WIDTH + COL_GAP - 0.15
     return FIG_WIDTH - left - 0.1
 
 
@@ -519,6 +519,7 @@ class _Template:
         if kind == "2d":
             ax["path"] = fig.add_axes(rect(0, 2, rowspan=2), xlabel="x (m)", ylabel="y (m)")
             _fixed_labels(ax["path"], rect(0, 2, rowspan=2), fig)
+            ax["path"].yaxis.set_label_coords(ax["path"].yaxis.label.get_position()[0], 0.75)
             ax["path"].grid(True, alpha=0.3)
             ax["path"].set_aspect("equal", adjustable="datalim")
             ax["theta"] = self._time_axes(rect(2, 0), "theta (rad)")
@@ -531,7 +532,7 @@ class _Template:
                 axis.set_major_locator(MaxNLocator(3))
                 axis.set_label_text(f"{label} (m)")
                 axis.set_tick_params(labelsize="small", pad=1)
-                axis.labelpad = 6
+                axis.labelpad = 12 if label == "y" else 6
             path.view_init(elev=25, azim=-60)
             ax["angle"] = self._time_axes(rect(2, 0), "angle (rad)")
             ax["rate"] = self._time_axes(rect(2, 1), "body rate (rad/s)")
@@ -539,8 +540,8 @@ class _Template:
                 for i, name in enumerate("xyz"):
                     ax[f"d{name}"] = self._time_axes(rect(3, i), f"d_{name} (m/s²)")
         self.axes = ax
-        self.title = fig.text(0.5, 1 - 0.12 / _height(rows), "", ha="center", va="top",
-                              fontsize="large", fontweight="bold")
+        self.title = fig.suptitle(" ", y=1 - 0.12 / _height(rows), va="top",
+                                  fontsize="large", fontweight="bold")
         self.footer = fig.text(0.5, 0.12 / _height(rows), "", ha="center", va="bottom",
                                fontsize="medium")
 
@@ -690,6 +691,15 @@ def _quiet_worker():
     use_backend(show=False)
 
 
+def prepare(runs):
+    """Make and draw once the figures of the kinds of ``runs`` (fonts, axes, the axes'
+    text), before worker processes are forked: every worker inherits them."""
+    for kind in {_kind(run) for run in runs}:
+        if kind not in _TEMPLATES:
+            _TEMPLATES[kind] = _Template(kind)
+            _TEMPLATES[kind].fig.canvas.draw()
+
+
 class Drawer:
     """Draws and saves the figures of a question's runs, in worker processes while the
     main process simulates the next run (Linux, several runs, more than one core), else
@@ -708,10 +718,7 @@ class Drawer:
         if workers:
             import concurrent.futures
             import multiprocessing
-            for kind in {_kind(run) for run in runs}:     # made and drawn once before the
-                if kind not in _TEMPLATES:                # fork (fonts, the axes' text):
-                    _TEMPLATES[kind] = _Template(kind)    # every worker inherits them
-                    _TEMPLATES[kind].fig.canvas.draw()
+            prepare(runs)
             self.pool = concurrent.futures.ProcessPoolExecutor(
                 workers, multiprocessing.get_context("fork"), initializer=_quiet_worker)
 

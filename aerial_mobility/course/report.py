@@ -65,6 +65,7 @@ def build_report(seeds, out, seed=ex.DEFAULT_SEED, progress=sys.stderr):
 def _build(seeds, out, seed, progress, figure_dir, final_dir):
     plan = [(vehicle, q, run) for vehicle, q in ORDER if q > 1
             for run in ex.question_runs(vehicle, q)]
+    plotting.prepare([run for _, _, run in plan])       # inherited by every worker
     with concurrent.futures.ProcessPoolExecutor(FIGURE_WORKERS, initializer=_quiet_worker) as pool:
         try:
             return _write(seeds, out, seed, progress, figure_dir, final_dir, plan, pool)

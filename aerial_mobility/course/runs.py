@@ -10,6 +10,7 @@ the vehicle checks the values it owns when the settings are applied
 (:func:`make_robot`); both raise :class:`~aerial_mobility.validation.InvalidValue`
 naming the field at fault.
 """
+import hashlib
 import math
 from dataclasses import dataclass, replace
 from functools import cached_property
@@ -78,6 +79,19 @@ def param_text(value):
     if isinstance(value, (list, tuple)):
         return fmt(value)
     return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+#: Characters of a variant name (a cell's gains aside): with ``3d_q3_`` before it and the
+#: longest suffix after it (``_sweep_K_Ptau_K_Dtau_overshoot.png``) a file name is < 80.
+MAX_VARIANT = 39
+
+
+def _cut(name):
+    """``name``, or if longer than :data:`MAX_VARIANT` its first 32 characters and 6 hex
+    digits of a hash of the whole name (still one name per run)."""
+    if len(name) <= MAX_VARIANT:
+        return name
+    return name[:32] + "_" + hashlib.sha1(name.encode()).hexdigest()[:6]
 
 
 def slug(text):
@@ -274,14 +288,15 @@ class Run:
     def variant(self):
         """The run's name in tables, JSON and file names: its ``name`` (the catalogue's, or
         the one :func:`~aerial_mobility.course.experiments.variant_name` gives it from what
-        was run), a non-default horizon (``_T3``) and a sweep cell's gains (``_K_P_6``)."""
+        was run) and a non-default horizon (``_T3``), at most :data:`MAX_VARIANT`
+        characters; then a sweep cell's gains (``_K_P_6``, in JSON only)."""
         horizon = ("" if math.isclose(self.total_time, DEFAULT_TOTAL_TIME[self.vehicle])
                    or self.question == 5 else f"_T{self.total_time:.4g}")
         cell = "".join(f"_{k}_{self.gain(k):g}" for k in self.swept)
         if self.name:
-            return slug(self.name + horizon + cell)
+            return _cut(slug(self.name + horizon)) + slug(cell)
         from .experiments import variant_name      # the names know the question catalogue
-        return slug(variant_name(self) + horizon + cell)
+        return _cut(slug(variant_name(self) + horizon)) + slug(cell)
 
 
 def make_robot(run, seed=None, noise=True):
