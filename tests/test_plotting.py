@@ -64,7 +64,7 @@ def test_2d_setpoint_figure_has_units_apart_desired_lines_and_step_marks(setpoin
         over = setpoint_2d.metrics["overshoot_pct"][name]
         assert f"rise time {rise:.2f} s (10-90 %)" in labels
         assert (f"max overshoot {over:.1f} %" if over > plotting.OVERSHOOT_MARKED
-                else f"overshoot {over:.1f} % (< 1 %: not marked)") in labels
+                else f"overshoot {over:.1f} % (< 2 %: not marked)") in labels
         [span] = [p for p in ax.patches]
         x0, x1 = span.get_x(), span.get_x() + span.get_width()
         assert x1 - x0 == pytest.approx(rise)
@@ -303,12 +303,12 @@ def test_overshoot_only_where_a_step_exists_and_the_response_passes_the_target()
                 assert (mark.get_xdata()[0], mark.get_ydata()[0]) == (result.log.t[k], y[k])
                 assert beyond[k] > 0                             # it passes the target there
                 assert (f"max overshoot {over:.1f} %" if over > plotting.OVERSHOOT_MARKED
-                else f"overshoot {over:.1f} % (< 1 %: not marked)") in labels
+                else f"overshoot {over:.1f} % (< 2 %: not marked)") in labels
                 seen["marked"] += 1
             else:
                 assert marks == [], (result.run.variant, over)
                 assert any(label.startswith("no overshoot" if over == 0 else
-                                            f"overshoot {over:.1f} % (< 1 %") for label in labels)
+                                            f"overshoot {over:.1f} % (< 2 %") for label in labels)
                 seen["small"] += 1
     assert seen["marked"] >= 2 and seen["small"] >= 2           # both cases were checked
 

@@ -292,7 +292,7 @@ def _step_marks(ax, t, y, target, y0, rise, over, color):
         ax.plot([], [], " ", label=text)
 
 
-OVERSHOOT_MARKED = 1.0             # %: a smaller overshoot is not marked on the figure
+OVERSHOOT_MARKED = 2.0             # %: a smaller peak is noise on a settled response: not marked
 
 
 def _position_panel(ax, result, ref, i, name):
@@ -350,10 +350,9 @@ def _theta_panels(ax_theta, ax_omega, log, ref, dropped):
     ax_theta.plot(log.t, log.attitude, color="tab:purple", label="theta")
     theta_ref = _reference_theta(ref, Quadrotor_2D().g)
     if theta_ref is not None:
-        label = "theta of the reference, -atan2(a_x,d, a_y,d + g)"
+        label = ("theta of the reference (its a_d not fed to the controller)" if "a" in dropped
+                 else "theta of the reference, -atan2(a_x,d, a_y,d + g)")
         ax_theta.plot(log.t, theta_ref, label=label, **DESIRED)
-        if "a" in dropped:
-            ax_theta.plot([], [], " ", label="(a_d not fed to the controller)")
     _legend(ax_theta)
     ax_omega.plot(log.t, log.omega, color="tab:brown", label="omega")
     omega_d = np.broadcast_to(log.ref.omega_d, log.t.shape)
