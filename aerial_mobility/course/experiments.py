@@ -196,7 +196,8 @@ def execute_seeds(run, n_seeds, seed=DEFAULT_SEED, noise=True):
 
 # ------------------------------------------------------------------ 2D runs
 def q2_2d(setpoint=(1.0, 1.0), gains=GAINS_2D["tuned"], total_time=None, name=None):
-    return Run(2, "2d", setpoint=setpoint, gains=gains, total_time=total_time, name=name)
+    return _named(Run(2, "2d", setpoint=setpoint, gains=gains, total_time=total_time,
+                      name=name))
 
 
 def q3_2d(controller="lqr", setpoint=(1.0, 1.0), Q=None, R=None, theta0=0.0, gains=None,
@@ -205,20 +206,20 @@ def q3_2d(controller="lqr", setpoint=(1.0, 1.0), Q=None, R=None, theta0=0.0, gai
         Q, R = Q or LQR_Q, R or LQR_R
     else:
         gains = gains or GAINS_2D["tuned"]
-    return Run(3, "2d", controller, setpoint=setpoint, gains=gains, Q=Q, R=R, theta0=theta0,
-               total_time=total_time, name=name)
+    return _named(Run(3, "2d", controller, setpoint=setpoint, gains=gains, Q=Q, R=R,
+                      theta0=theta0, total_time=total_time, name=name))
 
 
 def q4_2d(no_ad=False, no_vd=False, gains=GAINS_2D["tuned"], total_time=None, name=None):
     dropped = ("a",) * bool(no_ad) + ("v",) * bool(no_vd)
-    return Run(4, "2d", path="figure8", dropped=dropped, gains=gains, total_time=total_time,
-               name=name)
+    return _named(Run(4, "2d", path="figure8", dropped=dropped, gains=gains,
+                      total_time=total_time, name=name))
 
 
 def q5_2d(reference="poly", feedforward="flat", total_time=2 * math.pi,
           gains=GAINS_2D["tuned"], name=None):
-    return Run(5, "2d", path=reference, feedforward=feedforward, gains=gains,
-               total_time=total_time, name=name)
+    return _named(Run(5, "2d", path=reference, feedforward=feedforward, gains=gains,
+                      total_time=total_time, name=name))
 
 
 def all_runs_2d(question):
@@ -250,7 +251,7 @@ def all_runs_2d(question):
 
 # ------------------------------------------------------------------ 3D runs
 def q2_3d(task="setpoint", yaw="zero", gains=GAINS_3D["tuned"], total_time=None, name=None):
-    return Run(2, "3d", path=task, yaw=yaw, gains=gains, total_time=total_time, name=name)
+    return _named(Run(2, "3d", path=task, yaw=yaw, gains=gains, total_time=total_time, name=name))
 
 
 def q3_3d(task="setpoint", controller="integral", disturbance="constant", ki=None, A_s=None,
@@ -260,8 +261,9 @@ def q3_3d(task="setpoint", controller="integral", disturbance="constant", ki=Non
     if controller == "l1":
         A_s = L1_DEFAULTS["A_s"] if A_s is None else A_s
         lpf_alpha = L1_DEFAULTS["lpf_alpha"] if lpf_alpha is None else lpf_alpha
-    return Run(3, "3d", controller, path=task, disturbance=disturbance, K_I=ki, A_s=A_s,
-               lpf_alpha=lpf_alpha, gains=gains, total_time=total_time, name=name)
+    return _named(Run(3, "3d", controller, path=task, disturbance=disturbance, K_I=ki,
+                      A_s=A_s, lpf_alpha=lpf_alpha, gains=gains, total_time=total_time,
+                      name=name))
 
 
 def all_runs_3d(question):
@@ -285,12 +287,10 @@ BUILDERS = {("2d", 2): q2_2d, ("2d", 3): q3_2d, ("2d", 4): q4_2d, ("2d", 5): q5_
 
 def question_runs(vehicle, question, options=None, single=False):
     """The runs of a question: all of them, or the one the variant ``options`` describe
-    (``single``: that one even without options, e.g. the base run of a sweep), named
-    by :func:`variant_name` (the cells of a sweep keep the name of its base run)."""
+    (``single``: that one even without options, e.g. the base run of a sweep)."""
     if not options and not single:
         return all_runs_2d(question) if vehicle == "2d" else all_runs_3d(question)
-    run = BUILDERS[vehicle, question](**(options or {}))
-    return [replace(run, name=variant_name(run))]
+    return [BUILDERS[vehicle, question](**(options or {}))]
 
 
 # ------------------------------------------------------------------ names
@@ -300,6 +300,12 @@ NAMED = {("2d", 2): ("setpoint", "gains"), ("2d", 3): ("controller", "setpoint")
          ("2d", 4): ("reference",), ("2d", 5): ("reference", "feedforward", "T"),
          ("3d", 2): ("task",), ("3d", 3): ("task", "disturbance", "controller")}
 MAX_NAME = MAX_VARIANT      # characters (with the horizon): every file name is < 80
+
+
+def _named(run):
+    """``run`` with its :func:`variant_name` (the builders name every run they make; the
+    cells of a sweep keep the name of its base run)."""
+    return run if run.name else replace(run, name=variant_name(run))
 
 
 @functools.lru_cache(maxsize=512)
@@ -317,7 +323,7 @@ def variant_name(run):
     for known in question_runs(run.vehicle, run.question):
         if replace(known, name=None) == key:
             return known.name
-    default = BUILDERS[run.vehicle, run.question]().params
+    default = BUILDERS[run.vehicle, run.question](name="default").params
     named = NAMED[run.vehicle, run.question]
     parts = []
     for k in named + tuple(k for k in run.params if k not in named):

@@ -286,17 +286,16 @@ class Run:
 
     @property
     def variant(self):
-        """The run's name in tables, JSON and file names: its ``name`` (the catalogue's, or
-        the one :func:`~aerial_mobility.course.experiments.variant_name` gives it from what
-        was run) and a non-default horizon (``_T3``), at most :data:`MAX_VARIANT`
-        characters; then a sweep cell's gains (``_K_P_6``, in JSON only)."""
+        """The run's name in tables, JSON and file names: its ``name`` (every run the
+        question builders make has one: :func:`~aerial_mobility.course.experiments.variant_name`;
+        else its parameters) and a non-default horizon (``_T3``), at most
+        :data:`MAX_VARIANT` characters; then a sweep cell's gains (``_K_P_6``, JSON only)."""
         horizon = ("" if math.isclose(self.total_time, DEFAULT_TOTAL_TIME[self.vehicle])
                    or self.question == 5 else f"_T{self.total_time:.4g}")
         cell = "".join(f"_{k}_{self.gain(k):g}" for k in self.swept)
-        if self.name:
-            return _cut(slug(self.name + horizon)) + slug(cell)
-        from .experiments import variant_name      # the names know the question catalogue
-        return _cut(slug(variant_name(self) + horizon)) + slug(cell)
+        name = self.name or "_".join(f"{k}_{param_text(v)}" for k, v in self.params.items()
+                                     if k != "total_time" and k not in self.swept)
+        return _cut(slug(name + horizon)) + ("_" + slug(cell) if cell else "")
 
 
 def make_robot(run, seed=None, noise=True):
