@@ -191,7 +191,8 @@ def visible_tick_labels(axis):
     lo, hi = sorted(axis.get_view_interval())
     eps = 1e-9 * (hi - lo)
     return [t.label1 for t in axis.get_major_ticks()
-            if lo - eps <= t.get_loc() <= hi + eps and t.label1.get_visible() and t.label1.get_text()]
+            if lo - eps <= t.get_loc() <= hi + eps and t.label1.get_visible()
+            and t.label1.get_text()]
 
 
 def boxes(texts, renderer):
@@ -215,7 +216,8 @@ def test_3d_path_panel_is_large_and_its_labels_do_not_collide(spiral):
     [ax] = [a for a in fig.axes if a.name == "3d"]
     area = ax.get_window_extent(renderer)
     assert area.width >= 0.28 * fig.bbox.width and area.height >= 0.33 * fig.bbox.height
-    texts = [label for axis in (ax.xaxis, ax.yaxis, ax.zaxis) for label in visible_tick_labels(axis)]
+    texts = [label for axis in (ax.xaxis, ax.yaxis, ax.zaxis)
+             for label in visible_tick_labels(axis)]
     texts += [axis.label for axis in (ax.xaxis, ax.yaxis, ax.zaxis)]
     assert {t.get_text() for t in texts} >= {"x (m)", "y (m)", "z (m)"}
     assert len(texts) >= 3 + 6
@@ -239,7 +241,8 @@ def test_legends_inside_the_figure_and_tick_labels_apart(which, setpoint_2d, spi
         assert inside(box, fig.bbox), name
         for other in fig.axes:                                        # clear of other panels
             if (other.get_ylabel() or "3d") != name:
-                assert not box.overlaps(other.get_window_extent(renderer)), (name, other.get_ylabel())
+                assert not box.overlaps(other.get_window_extent(renderer)), (
+                    name, other.get_ylabel())
         assert not box.overlaps(title[0].get_window_extent(renderer)), name
     assert_apart(legends)
     for ax in fig.axes:
@@ -361,7 +364,8 @@ def test_a_reused_figure_shows_only_the_new_run(setpoint_2d):
     assert fresh is not reused
     for a, b in zip(again.axes, fresh.axes):
         assert a.get_ylabel() == b.get_ylabel()
-        assert [line.get_label() for line in a.get_lines()] == [line.get_label() for line in b.get_lines()]
+        assert ([line.get_label() for line in a.get_lines()]
+                == [line.get_label() for line in b.get_lines()])
         for la, lb in zip(a.get_lines(), b.get_lines()):
             np.testing.assert_array_equal(la.get_ydata(), lb.get_ydata())
         assert len(a.patches) == len(b.patches)
@@ -422,3 +426,24 @@ def test_terminal_tables_fit_120_columns_and_keep_every_column():
         assert all(cell in line for cell in row)
     markdown = tables.markdown_table(header, rows).splitlines()
     assert markdown[0].count("|") == len(header) + 1              # the report: one table
+
+
+def test_the_table_is_printed_before_any_figure_is_drawn(monkeypatch, tmp_path):
+    """Drawing in this process (no workers): every figure starts after the whole table."""
+    import io
+    from aerial_mobility.course import jobs
+    monkeypatch.chdir(tmp_path)
+    out, seen = io.StringIO(), []
+    drawn = plotting.plot_run
+    monkeypatch.setattr(plotting, "plot_run", lambda result, *a, **k: (
+        seen.append(out.getvalue()), drawn(result, *a, **k))[1])
+    in_process = plotting.Drawer.__init__
+    monkeypatch.setattr(plotting.Drawer, "__init__", lambda self, runs, **k: in_process(
+        self, runs, **{**k, "workers": 0}))
+    runs = [ex.q2_2d(sp, total_time=0.5) for sp in ((1.0, 1.0), (1.0, 0.0))]
+    status = jobs.run_question("2d", 2, runs, 0, True, jobs.Outputs(vis=False), out=out)
+    assert status == jobs.EXIT_OK
+    assert len(seen) == 2
+    for text in seen:                                   # the whole table, then a figure
+        assert all(run.variant in text for run in runs) and "figures:" not in text
+    assert "figures: figures/2d_q2_setpoint_1_1_tuned_T0.5.png" in out.getvalue()

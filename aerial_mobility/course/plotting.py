@@ -12,6 +12,12 @@ position error. 3D: x, y and z, velocity, rotor forces, the 3D path,
 roll/pitch/yaw with the desired yaw, body rates, and for question 3 (B-3) the
 disturbance d against its estimate d_hat per axis.
 
+Speed (issue 18): each kind of figure (2D; 3D; 3D with the B-3 row) has a fixed
+layout in inches (no layout engine), is drawn once per save, and is reused for every
+run of that kind in a process (:class:`_Template`); text is rendered once per
+process; :class:`Drawer` draws a question's figures in worker processes while the
+next run simulates. ``benchmarks/bench_figures.py`` measures the cost.
+
 Figures are always written to a file; a window opens only when asked and a
 display exists, so headless runs never block.
 """
@@ -188,6 +194,7 @@ ROW = LEGEND_BAND + PANEL + TICK_BAND
 PANEL_WIDTH = (FIG_WIDTH - LEFT - RIGHT - 2 * COL_GAP) / 3
 LEGEND_FONT = 8.33                 # pt ("small"): legends are sized from it
 MEAN_WINDOW = 0.1                  # s: the moving mean drawn over noisy rotor forces and d_hat
+OVERSHOOT_MARKED = 2.0             # %: a smaller peak is noise on a settled response: not marked
 
 
 def _height(rows):
@@ -238,8 +245,8 @@ def _legend(ax):
     """The legend above the panel, outside the data, as many columns as fit its width."""
     handles, labels = ax.get_legend_handles_labels()
     ax.legend(handles, labels, loc="lower left", bbox_to_anchor=(0.0, 1.0),
-              ncol=_columns(labels, _legend_room(ax)), fontsize=LEGEND_FONT, frameon=False, borderaxespad=0.2,
-              handlelength=2.2, columnspacing=1.0, handletextpad=0.8)
+              ncol=_columns(labels, _legend_room(ax)), fontsize=LEGEND_FONT, frameon=False,
+              borderaxespad=0.2, handlelength=2.2, columnspacing=1.0, handletextpad=0.8)
 
 
 def _legend_room(ax):
@@ -290,9 +297,6 @@ def _step_marks(ax, t, y, target, y0, rise, over, color):
         text = ("no overshoot (never passes the target)" if over == 0 else
                 f"overshoot {over:.1f} % (< {OVERSHOOT_MARKED:g} %: not marked)")
         ax.plot([], [], " ", label=text)
-
-
-OVERSHOOT_MARKED = 2.0             # %: a smaller peak is noise on a settled response: not marked
 
 
 def _position_panel(ax, result, ref, i, name):

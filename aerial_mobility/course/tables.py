@@ -2,8 +2,8 @@
 as aligned text for the terminal and as Markdown for the report.
 
 The terminal table is cut into blocks of columns that fit 120 characters
-(:func:`terminal_table`). A row shows a metric as a number, as ``mean ± std`` over seeds, or as '—' where it
-does not apply (an axis without a step) or the run diverged.
+(:func:`terminal_table`). A row shows a metric as a number, as ``mean ± std`` over
+seeds, or as '—' where it does not apply (an axis without a step) or the run diverged.
 """
 import math
 
