@@ -64,7 +64,7 @@ def test_2d_setpoint_figure_has_units_apart_desired_lines_and_step_marks(setpoin
         over = setpoint_2d.metrics["overshoot_pct"][name]
         assert f"rise time {rise:.2f} s (10-90 %)" in labels
         assert (f"max overshoot {over:.1f} %" if over > plotting.OVERSHOOT_MARKED
-                else f"overshoot {over:.1f} % (< 2 %: not marked)") in labels
+                else f"overshoot {over:.1f} % (< 2 %, unmarked)") in labels
         [span] = [p for p in ax.patches]
         x0, x1 = span.get_x(), span.get_x() + span.get_width()
         assert x1 - x0 == pytest.approx(rise)
@@ -227,10 +227,11 @@ def test_3d_path_panel_is_large_and_its_labels_do_not_collide(spiral):
     assert all(inside(box, fig.bbox) for box in boxes(texts, renderer))
 
 
-@pytest.mark.parametrize("which", ["setpoint_2d", "poly_2d", "spiral_l1"])
+@pytest.mark.parametrize("which", ["setpoint_2d", "poly_2d", "spiral_l1", "setpoint_3d"])
 def test_legends_inside_the_figure_and_tick_labels_apart(which, setpoint_2d, spiral_l1):
     result = {"setpoint_2d": lambda: setpoint_2d, "spiral_l1": lambda: spiral_l1,
-              "poly_2d": lambda: ex.execute(ex.q5_2d("poly", "zero"), seed=0)}[which]()
+              "poly_2d": lambda: ex.execute(ex.q5_2d("poly", "zero"), seed=0),
+              "setpoint_3d": lambda: ex.execute(ex.q2_3d("setpoint", "ramp"), seed=0)}[which]()
     fig, renderer = drawn(result)
     title = [t for t in fig.texts if t.get_text().startswith("Part ")]
     assert len(title) == 1 and inside(title[0].get_window_extent(renderer), fig.bbox)
@@ -306,7 +307,7 @@ def test_overshoot_only_where_a_step_exists_and_the_response_passes_the_target()
                 assert (mark.get_xdata()[0], mark.get_ydata()[0]) == (result.log.t[k], y[k])
                 assert beyond[k] > 0                             # it passes the target there
                 assert (f"max overshoot {over:.1f} %" if over > plotting.OVERSHOOT_MARKED
-                else f"overshoot {over:.1f} % (< 2 %: not marked)") in labels
+                else f"overshoot {over:.1f} % (< 2 %, unmarked)") in labels
                 seen["marked"] += 1
             else:
                 assert marks == [], (result.run.variant, over)

@@ -294,8 +294,8 @@ def _step_marks(ax, t, y, target, y0, rise, over, color):
         ax.plot(t[k], y[k], "v" if step < 0 else "^", color="crimson", markersize=7,
                 label=f"max overshoot {over:.1f} %")
     else:
-        text = ("no overshoot (never passes the target)" if over == 0 else
-                f"overshoot {over:.1f} % (< {OVERSHOOT_MARKED:g} %: not marked)")
+        text = ("no overshoot (target not passed)" if over == 0 else
+                f"overshoot {over:.1f} % (< {OVERSHOOT_MARKED:g} %, unmarked)")
         ax.plot([], [], " ", label=text)
 
 
