@@ -15,6 +15,7 @@ import json
 import math
 import re
 import sys
+import textwrap
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,7 +23,7 @@ from pathlib import Path
 from . import experiments as ex
 from . import files
 from .files import atomic_write
-from .tables import table, terminal_table
+from .tables import TERMINAL_WIDTH, table, terminal_table
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
@@ -137,7 +138,8 @@ def _finish(vehicle, question, summaries, results, how, outputs, out, err, drawe
             detail = s.diverged if s.n_seeds == 1 else f"{s.n_diverged} of {s.n_seeds} seeds diverged"
             print(f"{script}: run {s.run.variant}: {detail}", file=err)
     title = ex.QUESTIONS[vehicle][question][0]
-    print(f"{script} question {question}: {title} ({how})\n", file=out)
+    print(textwrap.fill(f"{script} question {question}: {title} ({how})", TERMINAL_WIDTH) + "\n",
+          file=out)
     print(terminal_table(*table(summaries, vehicle)), file=out, flush=True)
     if outputs.json:
         write_json(outputs.json, summaries)
