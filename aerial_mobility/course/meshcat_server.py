@@ -2,10 +2,11 @@
 
 Run as a file by :func:`aerial_mobility.course.visualize.start_visualizer`:
 ``python -u meshcat_server.py --parent PID``. It is meshcat's own server
-(``meshcat.servers.zmqserver``) with two changes:
+(``meshcat.servers.zmqserver``) with three changes:
 
 - the web server listens on 127.0.0.1 (meshcat 0.3.2 binds the zmq socket to
   127.0.0.1 but lets tornado listen on every interface);
+- a scene is replayed with its animations last (:func:`animations_last`);
 - it exits when its parent ``PID`` is gone (checked every 0.5 s). On Linux the
   parent also sets a parent-death signal before this file runs; the check here
   covers the other systems and a parent that died before that signal was set.
@@ -18,6 +19,26 @@ import sys
 
 HOST = "127.0.0.1"
 PARENT_CHECK_MS = 500
+
+
+def animations_last(tree):
+    """The scene tree's nodes as meshcat's ``walk`` gives them, but every animation after
+    all objects, properties and transforms.
+
+    meshcat replays a scene (to a browser that connects, and in ``static_html``) node by
+    node, the root first, and an animation is stored at the root: it would be bound
+    before the objects it animates exist, to placeholders that the objects then replace.
+    """
+    from types import SimpleNamespace
+    from meshcat.servers.tree import walk
+    nodes = list(walk(tree))
+    for node in nodes:
+        yield SimpleNamespace(object=node.object, properties=node.properties,
+                              transform=node.transform, animation=None)
+    for node in nodes:
+        if node.animation is not None:
+            yield SimpleNamespace(object=None, properties=[], transform=None,
+                                  animation=node.animation)
 
 
 def main(argv):
@@ -38,6 +59,7 @@ def main(argv):
             app.listen = lambda port, **kwargs: listen(port, address=HOST, **kwargs)
             return app
 
+    zmqserver.walk = animations_last
     bridge = LoopbackBridge(host=HOST)
     print(f"zmq_url={bridge.zmq_url}")
     print(f"web_url={bridge.web_url}", flush=True)

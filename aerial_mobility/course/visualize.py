@@ -40,12 +40,11 @@ from ..math_utils import quat_to_R
 from .files import atomic_path, atomic_write
 from .plotting import FIGURE_DIR
 
-VEHICLE_SCALE = 5.0
+VEHICLE_SCALE = 3.0
 ARM = 0.0325 * VEHICLE_SCALE          # drawn arm offset (m)
 COLORS = (0xff6a00, 0x1f77b4, 0x2ca02c, 0x9467bd, 0x8c564b, 0xe377c2, 0x17becf,
           0xbcbd22, 0x7f7f7f, 0xd62728)
 FRAME_STRIDE = 1                      # one animation keyframe per simulation step (100 fps)
-TRAIL_STEPS = 20                      # the trail grows in pieces of 20 steps (0.2 s)
 CHROMIUM_CANDIDATES = ("chromium", "chromium-browser", "google-chrome")
 
 
@@ -309,21 +308,6 @@ def add_line(vis, points, color, width=2):
                                                                      linewidth=width)))
 
 
-def add_trail(vis, points, color):
-    """The actual path as pieces of ``TRAIL_STEPS`` steps, hidden until flown.
-
-    Returns ``[(name, first step)]``; the animation makes each piece visible at its
-    first step, so the trail grows behind the vehicle.
-    """
-    pieces = []
-    for start in range(0, max(len(points) - 1, 1), TRAIL_STEPS):
-        name = f"{start:06d}"
-        add_line(vis[name], points[start:start + TRAIL_STEPS + 1], color, 2)
-        vis[name].set_property("visible", start == 0)
-        pieces.append((name, start))
-    return pieces
-
-
 def world_points(p, planar):
     """Positions in the 3D world: the planar (x, y) is drawn as (x, 0, y)."""
     p = np.asarray(p, dtype=float)
@@ -345,14 +329,41 @@ def poses(log, planar):
     return T
 
 
-CAMERA_FOV = 75.0                     # meshcat 0.3.2's default camera: vertical field of view (deg)
-MIN_ASPECT = 4 / 3                    # the frame is fitted for windows at least this wide (960 x 720)
-VEHICLE_RADIUS = 1.6 * ARM            # drawn vehicle: arm tip plus rotor disc (m)
-FRAME_MARGIN = 1.08                   # room around the fitted box (fraction of the view)
+# The view: an orthographic camera (no perspective: one metre is as long everywhere in
+# the picture, and the grid squares measure metres), looking at the origin from
+# CAMERA_DISTANCE along VIEW_2D or VIEW_3D. Its frustum is fixed in camera units
+# (HALF_HEIGHT up and down, 4:3 wide); the framing is done by moving and scaling the
+# scene (the node /meshcat, with every run and the grid) at every step, so that the
+# path flown so far, the reference so far and the drawn vehicles fill the frame below
+# the key. The frame only grows: what has been flown stays in the picture.
+FRAME_SIZE = (960, 720)               # px: the snapshots, and the window shape the frame is
+#                                       fitted for (meshcat keeps the left edge and the height
+#                                       of the view; a wider window shows more on the right)
+HALF_HEIGHT = 1.0                     # orthographic frustum: top = 1, bottom = -1 (camera units)
+HALF_WIDTH = HALF_HEIGHT * FRAME_SIZE[0] / FRAME_SIZE[1]
+CAMERA_DISTANCE = 100.0               # camera units from the origin, far from the scaled scene
 VIEW_3D = (-1.0, -1.4, 1.1)          # three-quarter view: from front-left, above (world frame)
 VIEW_2D = (0.0, -1.0, 0.0)            # the planar x-z plane seen face-on, looking along +y
+VEHICLE_RADIUS = 1.6 * ARM            # drawn vehicle: arm tip plus rotor disc (m)
+MIN_SPAN = 0.3                        # m: the framed box is at least this wide and high
+EDGE = 0.04                           # camera units kept free at the frame's edges
 GRID_CELL = 0.5                       # grid spacing (m)
-GRID_BEHIND = 0.5                     # 2D: the grid wall stands this far behind the x-z plane (m)
+GRID_BEHIND = 0.01                    # 2D: the grid lies just behind the vehicle's plane (m)
+BACKGROUND = [1.0, 1.0, 1.0]          # white: the grid and the key read as on paper
+KEY_FONT = 10                         # pt (1 pt = 1.39 px of the 960 x 720 frame)
+KEY_ROWS = 4                          # the key's entries fill columns of at most 4
+TIME_LABEL_PX = 30                    # height of the snapshot's time label (px)
+DISCRETE = 2300                       # three.js InterpolateDiscrete: a key holds until the next
+
+
+def view_basis(planar):
+    """Unit vectors (world frame) ``w`` (origin to camera), ``right`` and ``up`` of the view;
+    up is world z (meshcat's orbit camera keeps world z up)."""
+    w = np.asarray(VIEW_2D if planar else VIEW_3D, dtype=float)
+    w = w / np.linalg.norm(w)
+    right = np.cross(-w, [0.0, 0.0, 1.0])
+    right = right / np.linalg.norm(right)
+    return w, right, np.cross(right, -w)
 
 
 def scene_points(results, planar):
@@ -361,61 +372,10 @@ def scene_points(results, planar):
                            for p in (r.log.p, r.log.ref.p)])
 
 
-def _view_basis(direction):
-    """Unit vectors ``w`` (target to camera), ``right`` and ``up`` of a camera along ``direction``
-    whose up is world z (meshcat's orbit camera keeps world z up)."""
-    w = np.asarray(direction, dtype=float)
-    w = w / np.linalg.norm(w)
-    right = np.cross(-w, [0.0, 0.0, 1.0])
-    right = right / np.linalg.norm(right)
-    return w, right, np.cross(right, -w)
-
-
-def camera_distance(points, target, direction, pad=VEHICLE_RADIUS, fov=CAMERA_FOV,
-                    aspect=MIN_ASPECT, margin=FRAME_MARGIN):
-    """Distance from ``target`` along ``direction`` at which every point is in view.
-
-    A point ``q`` (relative to the target) is seen at depth ``d - q.w`` with offsets
-    ``q.right`` and ``q.up``; it is inside the frustum when each offset (plus ``pad``: the
-    drawn vehicle's radius around a position, a scalar or one per point) is at most
-    ``tan(half angle)`` times the depth. The smallest ``d`` that holds for all points is
-    the fit.
-    """
-    w, right, up = _view_basis(direction)
-    tan_v = np.tan(np.radians(fov) / 2) / margin
-    tan_h = tan_v * aspect
-    q = np.asarray(points, dtype=float) - target
-    need = q @ w + np.maximum((np.abs(q @ right) + pad) / tan_h, (np.abs(q @ up) + pad) / tan_v)
-    return float(max(need.max(), 0.5))
-
-
-def fit_view(points, direction, pad=VEHICLE_RADIUS, passes=3):
-    """``(target, distance)`` of a camera along ``direction`` that frames ``points``.
-
-    Starts at the centre of the points' bounding box and moves the target sideways
-    (along the view's right and up) until the points' image is centred, refitting the
-    distance each time.
-    """
-    points = np.asarray(points, dtype=float)
-    w, right, up = _view_basis(direction)
-    target = (points.min(axis=0) + points.max(axis=0)) / 2
-    for _ in range(passes):
-        d = camera_distance(points, target, direction, pad)
-        q = points - target
-        depth = d - q @ w
-        sx, sy = (q @ right) / depth, (q @ up) / depth      # image coordinates (tan of angle)
-        target = target + d * ((sx.max() + sx.min()) / 2 * right + (sy.max() + sy.min()) / 2 * up)
-    return target, camera_distance(points, target, direction, pad)
-
-
 def add_grid(vis, points, planar, cell=GRID_CELL):
-    """A grid sized to the scene in place of meshcat's 20 m one: the floor z = 0 (3D), or a
-    wall behind the planar x-z plane (2D), with lines every ``cell`` metres.
-
-    (Headless Chromium drops every line of meshcat's big grid that reaches behind the
-    camera, so snapshots showed only its far corner; a grid just larger than the scene is
-    whole in view.) Returns the segments' end points ``(M, 3)``.
-    """
+    """A grid sized to the scene: the floor z = min(0, lowest point) (3D), or the planar
+    x-z plane itself (2D, GRID_BEHIND behind the paths), with lines every ``cell`` metres
+    on whole multiples of ``cell``. Returns the segments' end points ``(M, 3)``."""
     import meshcat.geometry as g
     low = np.floor(points.min(axis=0) / cell - 0.25) * cell
     high = np.ceil(points.max(axis=0) / cell + 0.25) * cell
@@ -430,79 +390,213 @@ def add_grid(vis, points, planar, cell=GRID_CELL):
                 point[fixed], point[other], point[normal] = value, end, level
                 segments.append(point)
     vis.set_object(g.LineSegments(g.PointsGeometry(np.array(segments, dtype=np.float32).T),
-                                  g.LineBasicMaterial(color=0xb0b0b0)))
+                                  g.LineBasicMaterial(color=0xb8b8b8)))
     return np.array(segments)
 
 
-def set_camera(vis, planar, points, also=()):
-    """Frame ``points`` (world frame, m): every one, with the drawn vehicle around it, and the
-    points ``also`` (the grid's line ends) stay in view; the camera orbits their middle.
+def _running_box(values):
+    """Running minimum and maximum over the first axis (the bounding box so far)."""
+    return np.minimum.accumulate(values, axis=0), np.maximum.accumulate(values, axis=0)
 
-    meshcat 0.3.2's orbit controls always look at the origin and cannot be moved from
-    Python, so the scene is moved instead: the runs, the grid and the axes are shifted by
-    minus the target (the world keeps its look; the origin of the view is the target).
-    The camera is placed, at the distance that keeps every point in view, along a
-    three-quarter view (3D) or along +y facing the planar x-z plane (2D). Its position is
-    set in meshcat's y-up frame ``/Cameras/default/rotated``: world (x, y, z) = (x, -z, y)
-    there. Returns the target (world frame).
+
+def framing(results, planar, n_frames, key_height=0.0):
+    """Scale and offset of the scene at every frame: ``(scale (n,), position (n, 3))``.
+
+    At frame k the box framed holds, in the view plane, every run's flown and desired
+    positions up to step k (a run that ended stays at its last sample), at least
+    ``MIN_SPAN`` wide and high, with the drawn vehicle's radius around it. It is scaled
+    to fill the frame below the key (``key_height`` camera units at the top), less
+    ``EDGE`` at the edges, and centred there. A world point ``p`` is drawn at
+    ``scale * p + position`` (camera units; the camera looks at the origin).
     """
-    import meshcat.transformations as tf
-    direction = np.asarray(VIEW_2D if planar else VIEW_3D, dtype=float)
-    direction = direction / np.linalg.norm(direction)
-    also = np.reshape(np.asarray(also, dtype=float), (-1, 3))
-    pad = np.r_[np.full(len(points), VEHICLE_RADIUS), np.zeros(len(also))]
-    target, distance = fit_view(np.concatenate([points, also]), direction, pad)
-    for path in ("runs", "grid", "/Axes"):
-        vis[path].set_transform(tf.translation_matrix(-target))
-    x, y, z = distance * direction
-    vis["/Cameras/default/rotated/<object>"].set_property("position", [x, z, -y])
-    return target
+    w, right, up = view_basis(planar)
+    basis = np.stack([right, up, w])                         # rows: view coordinates
+    lows, highs = [], []
+    for r in results:
+        for p in (r.log.p, r.log.ref.p):
+            q = world_points(p, planar) @ basis.T                # (N, 3) view coordinates
+            q = q[np.minimum(np.arange(n_frames), len(q) - 1)]
+            low, high = _running_box(q)
+            lows.append(low)
+            highs.append(high)
+    low, high = np.min(lows, axis=0), np.max(highs, axis=0)
+    centre = (low + high) / 2
+    span = np.maximum(high - low, MIN_SPAN) + 2 * VEHICLE_RADIUS
+    width = 2 * (HALF_WIDTH - EDGE)
+    height = 2 * (HALF_HEIGHT - EDGE) - key_height
+    scale = np.minimum(width / span[:, 0], height / span[:, 1])
+    middle = np.array([0.0, -key_height / 2, 0.0])               # of the free frame
+    position = (middle - scale[:, None] * centre) @ basis         # back to world axes
+    return scale, position
+
+
+def add_camera(vis, planar):
+    """The orthographic camera: frustum fixed, looking at the origin along the view."""
+    import meshcat.geometry as g
+    camera = vis["/Cameras/default/rotated"]
+    camera.set_object(g.OrthographicCamera(left=-HALF_WIDTH, right=HALF_WIDTH,
+                                           top=HALF_HEIGHT, bottom=-HALF_HEIGHT,
+                                           near=CAMERA_DISTANCE / 10, far=CAMERA_DISTANCE * 10))
+    # the camera lives in meshcat's y-up frame: world (x, y, z) = (x, -z, y) there
+    x, y, z = CAMERA_DISTANCE * view_basis(planar)[0]
+    camera["<object>"].set_property("position", [x, z, -y])
+
+
+def key_image(labels, colors, dpi=200):
+    """The key (a swatch of each run's colour and its name) as a PNG; returns
+    ``(png bytes, (width, height) in px of the 960 x 720 frame)``.
+
+    Entries fill columns of ``KEY_ROWS``; fewer columns when the key would be wider than
+    two thirds of the frame.
+    """
+    import io
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+    frame_dpi = 100                                  # 1 inch = 100 px of the frame
+    handles = [Line2D([], [], color=f"#{c:06x}", lw=4) for c in colors]
+    ncol = -(-len(labels) // KEY_ROWS)
+    while True:
+        fig = Figure(figsize=(FRAME_SIZE[0] / frame_dpi, FRAME_SIZE[1] / frame_dpi),
+                     dpi=frame_dpi)
+        FigureCanvasAgg(fig)
+        legend = fig.legend(handles, labels, loc="upper left", ncol=ncol, fontsize=KEY_FONT,
+                            frameon=True, framealpha=0.9, edgecolor="#999999",
+                            borderaxespad=0.2, handlelength=1.6, columnspacing=1.2)
+        fig.canvas.draw()
+        box = legend.get_window_extent()                     # px of the frame
+        if box.width <= FRAME_SIZE[0] * 2 / 3 or ncol == 1:
+            break
+        ncol -= 1
+    inches = box.transformed(fig.dpi_scale_trans.inverted()).padded(0.02)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=dpi, bbox_inches=inches, transparent=True)
+    return buffer.getvalue(), (inches.width * frame_dpi, inches.height * frame_dpi)
+
+
+def add_key(vis, labels, colors):
+    """The key as a picture fixed to the camera, at the frame's top-left corner; it faces
+    the camera whichever way the view is turned. Returns its height in camera units."""
+    import meshcat.geometry as g
+    png, (width, height) = key_image(labels, colors)
+    unit = 2 * HALF_HEIGHT / FRAME_SIZE[1]                  # camera units per frame pixel
+    w, h = width * unit, height * unit
+    texture = g.ImageTexture(image=g.PngImage(png))
+    material = g.MeshBasicMaterial(map=texture, transparent=True, depthTest=False,
+                                   depthWrite=False)
+    key = vis["/Cameras/default/rotated/<object>/key"]       # a child of the camera
+    key.set_object(g.Box([w, h, 1e-4]), material)
+    key.set_transform(_translation([-HALF_WIDTH + EDGE / 2 + w / 2,
+                                    HALF_HEIGHT - EDGE / 2 - h / 2, -CAMERA_DISTANCE / 5]))
+    return max(h, TIME_LABEL_PX * unit) + EDGE / 2
+
+
+def _translation(p):
+    T = np.eye(4)
+    T[:3, 3] = p
+    return T
+
+
+class _DiscreteTrack:
+    """A keyframe track whose value holds from one key to the next (three.js
+    InterpolateDiscrete); meshcat's own tracks interpolate linearly."""
+
+    def __init__(self, name, jstype, frames, values):
+        from meshcat.animation import AnimationTrack
+        self.track = AnimationTrack(name, jstype, list(frames), list(values))
+
+    def lower(self):
+        return dict(self.track.lower(), interpolation=DISCRETE)
+
+
+def _clip(anim, vis):
+    from meshcat.animation import AnimationClip
+    return anim.clips.setdefault(vis.path, AnimationClip(fps=anim.default_framerate))
+
+
+def _track(anim, vis, name, jstype, values, discrete=False):
+    """One keyframe per frame: ``values[f]`` at frame f."""
+    from meshcat.animation import AnimationTrack
+    frames = list(range(len(values)))
+    values = [v.tolist() if isinstance(v, np.ndarray) else v for v in values]
+    track = (_DiscreteTrack if discrete else AnimationTrack)(name, jstype, frames, values)
+    _clip(anim, vis).tracks[name] = track
 
 
 def build_scene(vis, results):
-    """Draw every run and load one animation of all of them; return the duration (s)."""
-    import meshcat.geometry as g
+    """Draw every run and load one animation of all of them; return the duration (s).
+
+    The animation has one keyframe per simulation step (``FRAME_STRIDE``): each vehicle's
+    pose, each trail's length (a trail of the whole flown path, of which the first k + 1
+    points are drawn from step k until step k + 1: the path flown up to that time) and the
+    scene's framing (:func:`framing`).
+    """
     import meshcat.transformations as tf
-    from meshcat.animation import Animation
+    import meshcat.geometry as g
+    from meshcat.animation import Animation, js_quaternion
     planar = results[0].run.vehicle == "2d"
     vis.delete()
-    trails = []
-    for i, result in enumerate(results):
-        log, color = result.log, COLORS[i % len(COLORS)]
-        run_vis = vis["runs"][result.run.variant]
+    vis["/Background"].set_property("top_color", BACKGROUND)
+    vis["/Background"].set_property("bottom_color", BACKGROUND)
+    vis["/Grid"].set_property("visible", False)        # meshcat's 20 m grid: see add_grid
+    vis["/Axes"].set_property("visible", False)
+    add_camera(vis, planar)
+    colors = [COLORS[i % len(COLORS)] for i in range(len(results))]
+    key_height = add_key(vis, [r.run.variant for r in results], colors)
+    for result, color in zip(results, colors):
+        log, run_vis = result.log, vis["runs"][result.run.variant]
         add_vehicle(run_vis["quad"], color)
         desired = world_points(log.ref.p, planar)
         add_line(run_vis["desired"], desired, 0x888888, 1)
         run_vis["goal"].set_object(g.Sphere(0.02), g.MeshLambertMaterial(color=0x888888))
         run_vis["goal"].set_transform(tf.translation_matrix(desired[-1]))
-        pieces = add_trail(run_vis["trail"], world_points(log.p, planar), color)
-        trails.append((result.run.variant, pieces))
-    points = scene_points(results, planar)
-    vis["/Grid"].set_property("visible", False)        # meshcat's 20 m grid: see add_grid
-    grid = add_grid(vis["grid"], points, planar)
-    set_camera(vis, planar, points, also=grid)
+        add_line(run_vis["trail"], world_points(log.p, planar), color, 2)
+    add_grid(vis["grid"], scene_points(results, planar), planar)
 
     dt = results[0].log.t[1] - results[0].log.t[0] if len(results[0].log.t) > 1 else 0.01
     anim = Animation(default_framerate=1.0 / (dt * FRAME_STRIDE))
-    transforms = [poses(r.log, planar) for r in results]
-    n_frames = max(len(T) for T in transforms)
-    for f, k in enumerate(range(0, n_frames, FRAME_STRIDE)):
-        with anim.at_frame(vis, f) as frame:
-            for result, T in zip(results, transforms):
-                frame["runs"][result.run.variant]["quad"].set_transform(T[min(k, len(T) - 1)])
-    for variant, pieces in trails:                # each piece appears when the vehicle starts it
-        for name, start in pieces:
-            for frame_index, visible in ((0, start == 0), (start // FRAME_STRIDE, True)):
-                with anim.at_frame(vis, frame_index) as frame:
-                    frame["runs"][variant]["trail"][name].set_property("visible", "boolean",
-                                                                       visible)
+    n_frames = -(-max(len(r.log.t) for r in results) // FRAME_STRIDE)
+    steps = np.arange(n_frames) * FRAME_STRIDE
+    for result in results:
+        run_vis = vis["runs"][result.run.variant]
+        T = poses(result.log, planar)[np.minimum(steps, len(result.log.t) - 1)]
+        _track(anim, run_vis["quad"], "position", "vector3", T[:, :3, 3])
+        _track(anim, run_vis["quad"], "quaternion", "quaternion",
+               [js_quaternion(m) for m in T])
+        drawn = np.minimum(steps, len(result.log.t) - 1) + 1     # points 0..k at step k
+        _track(anim, run_vis["trail"]["<object>"], "geometry[drawRange].count", "number",
+               [int(n) for n in drawn], discrete=True)
+    scale, position = framing(results, planar, n_frames, key_height)
+    _track(anim, vis, "position", "vector3", position)
+    _track(anim, vis, "scale", "vector3", np.repeat(scale[:, None], 3, axis=1))
     vis.set_animation(anim, play=True, repetitions=1)
-    return (n_frames - 1) * dt
+    return (n_frames - 1) * dt * FRAME_STRIDE
+
+
+TIME_LABEL = """
+<div id="am-time" style="position: fixed; top: 6px; right: 10px; z-index: 10; padding: 2px 8px;
+  font: 20px sans-serif; color: #222; background: rgba(255, 255, 255, 0.85);">t = 0.00 s</div>
+<script>
+  // aerial_mobility: the animation's time, shown at the top right
+  (function () {
+    var label = document.getElementById("am-time");
+    function show() {
+      var actions = viewer.animator.actions, t = 0;
+      for (var i = 0; i < actions.length; i++) { t = Math.max(t, actions[i].time); }
+      label.textContent = "t = " + t.toFixed(2) + " s";
+      requestAnimationFrame(show);
+    }
+    requestAnimationFrame(show);
+  })();
+</script>
+</body>"""
 
 
 def offline_html(vis):
-    """The scene and animation as one self-contained HTML file (three.js inlined)."""
-    return vis.static_html()
+    """The scene and animation as one self-contained HTML file (three.js inlined), with
+    the animation's time shown at the top right."""
+    head, _, tail = vis.static_html().rpartition("</body>")
+    return head + TIME_LABEL + tail
 
 
 # --------------------------------------------------------------- snapshots
@@ -526,8 +620,6 @@ SEEK_SCRIPT = """
       handled += 1;
       if (handled === %(commands)d) {
         viewer.animator.pause();
-        // through t = 0 first: the static page binds the animation before the trail
-        // pieces are hidden, and three.js only writes a property when its value changes
         viewer.animator.seek(0);
         viewer.animator.seek(%(time)r);
         viewer.set_dirty();
@@ -539,7 +631,7 @@ SEEK_SCRIPT = """
 </body>"""
 
 
-def snapshot(html, time, path, chromium=None, size=(960, 720), timeout=90):
+def snapshot(html, time, path, chromium=None, size=FRAME_SIZE, timeout=90):
     """Render ``html`` at simulated ``time`` (s) to the PNG ``path`` with headless Chromium."""
     chromium = chromium or find_chromium()
     if chromium is None:
@@ -557,12 +649,28 @@ def snapshot(html, time, path, chromium=None, size=(960, 720), timeout=90):
                "--disable-component-update", "--disable-sync", "--hide-scrollbars",
                f"--user-data-dir={tmp}/profile", f"--window-size={size[0]},{size[1]}",
                "--virtual-time-budget=3000", f"--screenshot={shot}", page_file.as_uri()]
-        proc = subprocess.run(cmd, capture_output=True, timeout=timeout)
+        returncode, stderr = _run_chromium(cmd, timeout)
         if shot.stat().st_size == 0:          # atomic_path made it empty; Chromium wrote nothing
-            last = proc.stderr.decode(errors="replace").strip().splitlines()[-1:]
-            raise RuntimeError(f"Chromium wrote no screenshot (exit {proc.returncode})"
+            last = stderr.decode(errors="replace").strip().splitlines()[-1:]
+            raise RuntimeError(f"Chromium wrote no screenshot (exit {returncode})"
                                + (f": {last[0]}" if last else ""))
     return path
+
+
+def _run_chromium(cmd, timeout):
+    """Run Chromium in its own process group, killed as a group however it ends (its
+    helper processes too); raises ``subprocess.TimeoutExpired`` after ``timeout`` s."""
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        _, stderr = proc.communicate(timeout=timeout)   # EOF once every helper has gone
+        return proc.returncode, stderr
+    finally:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+        proc.wait()
 
 
 def snapshot_paths(results, times, directory=FIGURE_DIR):
