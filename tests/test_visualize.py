@@ -1,49 +1,212 @@
-"""meshcat: offline HTML and snapshots (the server's lifecycle: test_viewer_lifecycle.py)."""
-import re
-import base64
-import sys
+"""meshcat: what the animation shows (trail, framing, key, scale), offline HTML and snapshots.
 
-import umsgpack
+The scene is read back from the commands meshcat receives: those sent to the live viewer
+(a recording window, no server) and those replayed in the ``--html`` export (the real
+server); the snapshots are that HTML rendered by headless Chromium. The animation is
+evaluated as three.js does (key times in float32, scaled by 1/fps; a discrete track holds
+its last key at or before t; the others interpolate linearly). The server's lifecycle is
+tested in test_viewer_lifecycle.py.
+"""
+import base64
+import io
+import math
+import re
+import sys
 
 import numpy as np
 import pytest
+import umsgpack
 
 from aerial_mobility.course import cli
 from aerial_mobility.course import experiments as ex
 from aerial_mobility.course import visualize as vz
 
-
 XML_NAMESPACE = "http://www.w3.org/1999/xhtml"
+W, H = vz.FRAME_SIZE
+needs_chromium = pytest.mark.skipif(vz.find_chromium() is None,
+                                    reason="Chromium is not installed (apt-get install -y chromium)")
 
 
+# ------------------------------------------------------------ reading the scene back
+class Recorder:
+    """A meshcat window that keeps every command as the server receives it."""
+
+    def __init__(self):
+        self.commands = []
+
+    def send(self, command):
+        self.commands.append(umsgpack.unpackb(umsgpack.packb(command.lower())))
+
+
+def sent(results):
+    """The commands the live viewer gets for ``results``."""
+    from meshcat import Visualizer
+    window = Recorder()
+    vz.build_scene(Visualizer(window=window), results)
+    return window.commands
+
+
+def html_commands(html):
+    return [umsgpack.unpackb(base64.b64decode(b64)) for b64 in
+            re.findall(r'data:application/octet-binary;base64,([A-Za-z0-9+/=]+)', html)]
+
+
+def floats(attribute):
+    """A packed float32 attribute as an (n, itemSize) array."""
+    return np.frombuffer(attribute["array"].data, np.float32).reshape(-1, attribute["itemSize"])
+
+
+def drawn_object(commands, path):
+    [c] = [c for c in commands if c["type"] == "set_object" and c["path"] == path]
+    return c["object"]
+
+
+def line_points(commands, path):
+    obj = drawn_object(commands, path)
+    return floats(obj["geometries"][0]["data"]["attributes"]["position"]).astype(float)
+
+
+def tracks(commands):
+    """{clip path: {track name: (times in s, values, discrete)}} of the animation."""
+    [animation] = [c for c in commands if c["type"] == "set_animation"]
+    clips = {}
+    for a in animation["animations"]:
+        clip = a["clip"]
+        scale = 1.0 / clip["fps"]
+        clips[a["path"]] = {
+            t["name"]: ((np.float32([k["time"] for k in t["keys"]]).astype(float) * scale)
+                        .astype(np.float32).astype(float),
+                        np.array([k["value"] for k in t["keys"]], dtype=float),
+                        t.get("interpolation") == vz.DISCRETE or t["type"] == "boolean")
+            for t in clip["tracks"]}
+    return clips
+
+
+def value_at(track, t):
+    times, values, discrete = track
+    i = int(np.searchsorted(times, t, side="right")) - 1     # last key at or before t
+    if i < 0:
+        return values[0]
+    if discrete or i == len(times) - 1:
+        return values[i]
+    f = (t - times[i]) / (times[i + 1] - times[i])
+    return values[i] * (1 - f) + values[i + 1] * f
+
+
+class View:
+    """The orthographic camera the commands set up, and the scene's framing at time t."""
+
+    def __init__(self, commands):
+        camera = drawn_object(commands, "/Cameras/default/rotated")["object"]
+        assert camera["type"] == "OrthographicCamera"
+        [position] = [c["value"] for c in commands if c["type"] == "set_property"
+                      and c["path"] == "/Cameras/default/rotated/<object>"
+                      and c["property"] == "position"]
+        eye = np.array([position[0], -position[2], position[1]])   # meshcat's y-up frame
+        forward = -eye / np.linalg.norm(eye)                         # it looks at the origin
+        self.right = np.cross(forward, [0.0, 0.0, 1.0])
+        self.right /= np.linalg.norm(self.right)
+        self.up = np.cross(self.right, forward)
+        self.left, self.top = camera["left"], camera["top"]
+        self.height = camera["top"] - camera["bottom"]
+        self.width = W * self.height / H             # meshcat fits the frustum to the window
+        self.framing = tracks(commands)["/meshcat"]
+        key = [c for c in commands if c["type"] == "set_object"
+               and c["path"] == "/Cameras/default/rotated/<object>/key"]
+        self.key = None
+        if key:
+            box = key[0]["object"]["geometries"][0]
+            [move] = [c["matrix"] for c in commands if c["type"] == "set_transform"
+                      and c["path"] == "/Cameras/default/rotated/<object>/key"]
+            x, y = move[12], move[13]                                # column-major 4x4
+            corners = self.camera_to_pixels(np.array([[x - box["width"] / 2, y + box["height"] / 2],
+                                                      [x + box["width"] / 2, y - box["height"] / 2]]))
+            self.key = corners                      # [[left, top], [right, bottom]] in px
+
+    def camera_to_pixels(self, uv):
+        return np.column_stack([(uv[:, 0] - self.left) / self.width * W,
+                                (self.top - uv[:, 1]) / self.height * H])
+
+    def scale(self, t):
+        return value_at(self.framing[".scale"], t)[0]
+
+    def pixels(self, points, t):
+        """Pixel (column, row) of world points at time t."""
+        q = self.scale(t) * np.reshape(points, (-1, 3)) + value_at(self.framing[".position"], t)
+        return self.camera_to_pixels(np.column_stack([q @ self.right, q @ self.up]))
+
+
+def trail_at(commands, clips, variant, t):
+    """The trail's drawn points at time t (world frame)."""
+    base = f"/meshcat/runs/{variant}"
+    n = value_at(clips[base + "/trail/<object>"][".geometry[drawRange].count"], t)
+    return line_points(commands, base + "/trail")[:int(n)]
+
+
+# ------------------------------------------------------------------- the trail
 @pytest.fixture(scope="module")
 def html():
     """The offline HTML of a short 3D setpoint run."""
     result = ex.execute(ex.q2_3d("setpoint", total_time=3.0), noise=False)
     with vz.session() as vis:
         vz.build_scene(vis, [result])
-        return vz.offline_html(vis)
+        return result, vz.offline_html(vis)
 
 
 def test_html_is_offline_and_holds_the_animation(html):
-    urls = set(re.findall(r"https?://[^\s\"'<>()]+", html))
+    result, page = html
+    urls = set(re.findall(r"https?://[^\s\"'<>()]+", page))
     assert urls <= {XML_NAMESPACE}, urls - {XML_NAMESPACE}
-    assert "new MeshCat.Viewer" in html
-    commands = [umsgpack.unpackb(base64.b64decode(b64))
-                for b64 in re.findall(r'data:application/octet-binary;base64,([A-Za-z0-9+/=]+)', html)]
-    [animation] = [c for c in commands if c["type"] == "set_animation"]
+    assert "new MeshCat.Viewer" in page
+    commands = html_commands(page)
+    assert commands[-1]["type"] == "set_animation"          # bound once everything is drawn
     base = "/meshcat/runs/setpoint_yaw_zero_gains_6_4_150_25_T3"   # 3 s: not the default horizon
-    clips = {a["path"]: a["clip"] for a in animation["animations"]}
-    keys = clips[base + "/quad"]["tracks"][0]["keys"]
-    trail = sorted(p for p in clips if p.startswith(base + "/trail/"))
-    assert len(trail) == 15                                   # 300 steps in pieces of 20
-    last = clips[trail[-1]]["tracks"][0]
-    assert last["type"] == "boolean" and [k["value"] for k in last["keys"]] == [False, True]
-    assert len(keys) == 301 and clips[base + "/quad"]["fps"] == pytest.approx(100.0)   # 3 s, real time
+    clips = tracks(commands)
+    times = clips[base + "/quad"][".position"][0]
+    assert len(times) == 301 and times[-1] == pytest.approx(3.0)   # 3 s at real time, 100 fps
     drawn = {c["path"] for c in commands if c["type"] == "set_object"}
-    assert {base + "/quad/body", base + "/quad/front", base + "/trail/000000", base + "/desired"} <= drawn
+    assert {base + "/quad/body", base + "/quad/front", base + "/trail", base + "/desired"} <= drawn
     assert sum(p.startswith(base + "/quad/rotor") for p in drawn) == 4
     assert sum(p.startswith(base + "/quad/arm") for p in drawn) == 4
+
+
+@pytest.fixture(scope="module")
+def planar_sent():
+    result = ex.execute(ex.q2_2d((1.0, 1.0), total_time=3.0))
+    return result, sent([result])
+
+
+TRAIL_TIMES = (0.0, 0.005, 0.37, 1.0, 1.234, 2.0, 2.999, 3.0)
+
+
+@pytest.mark.uses("A1", "A2", "B1", "B2")
+@pytest.mark.parametrize("source", ["html", "sent"])
+def test_the_trail_at_t_is_the_path_flown_up_to_t(source, html, planar_sent):
+    """In the --html export (3D) and in the commands the live viewer gets (2D): at each time
+    the trail's drawn points are the logged positions of every sample at or before t, and
+    the vehicle is between the trail's end and the next sample (on the end at whole steps)."""
+    if source == "html":
+        result, page = html
+        commands = html_commands(page)
+        world = result.log.p
+    else:
+        result, commands = planar_sent
+        world = np.column_stack([result.log.p[:, 0], np.zeros(len(result.log.p)),
+                                 result.log.p[:, 1]])        # planar (x, y) drawn as (x, 0, y)
+    clips = tracks(commands)
+    variant = result.run.variant
+    quad = clips[f"/meshcat/runs/{variant}/quad"][".position"]
+    for t in TRAIL_TIMES:
+        flown = int(np.sum(result.log.t <= t + 1e-9))        # samples 0 .. k with t_k <= t
+        trail = trail_at(commands, clips, variant, t)
+        assert len(trail) == flown, (t, len(trail), flown)
+        np.testing.assert_allclose(trail, world[:flown], atol=1e-6)
+        vehicle = value_at(quad, t)
+        end = world[flown - 1]
+        step = world[min(flown, len(world) - 1)] - end
+        assert np.linalg.norm(vehicle - end) <= np.linalg.norm(step) + 1e-6, t
+        if abs(t - round(t / 0.01) * 0.01) < 1e-9:          # on a step: exactly on the trail's end
+            np.testing.assert_allclose(vehicle, end, atol=1e-6)
 
 
 def test_poses_put_the_planar_vehicle_in_the_xz_plane():
@@ -57,18 +220,103 @@ def test_poses_put_the_planar_vehicle_in_the_xz_plane():
     assert T.dtype == np.float64
 
 
-@pytest.mark.skipif(vz.find_chromium() is None,
-                    reason="Chromium is not installed (apt-get install -y chromium)")
+# ----------------------------------------------------------------- the framing
+QUESTIONS = [pytest.param("2d", q, marks=pytest.mark.uses("A1", "A2", "A3", "A4", "A5"),
+                          id=f"A-{q}") for q in (2, 3, 4, 5)]
+QUESTIONS += [pytest.param("3d", q, marks=pytest.mark.uses("B1", "B2", "B3"), id=f"B-{q}")
+              for q in (2, 3)]
+
+
+@pytest.mark.parametrize("vehicle, question", QUESTIONS)
+def test_every_question_keeps_the_flown_path_in_view_and_fills_the_frame(vehicle, question):
+    """All runs of a question, as `python 2d.py N` / `python quadrotor.py N` animate them: at
+    every whole second and at the end, every run's trail (the path flown so far) and vehicle
+    are inside the 960 x 720 frame and clear of the key, and the trails' bounding box spans
+    at least half of the frame's shorter side."""
+    results = [ex.execute(run) for run in ex.question_runs(vehicle, question)]
+    commands = sent(results)
+    view, clips = View(commands), tracks(commands)
+    horizon = max(r.log.t[-1] for r in results)
+    radius = vz.VEHICLE_RADIUS
+    fills = []
+    for t in [*range(1, math.floor(horizon) + 1), horizon]:
+        flown = np.concatenate([view.pixels(trail_at(commands, clips, r.run.variant, t), t)
+                                for r in results])
+        vehicles = np.concatenate([view.pixels(value_at(
+            clips[f"/meshcat/runs/{r.run.variant}/quad"][".position"], t), t) for r in results])
+        pad = radius * view.scale(t) / view.height * H           # drawn radius (px)
+        inside = np.concatenate([flown, vehicles - pad, vehicles + pad])
+        assert inside.min() >= 0 and (inside <= [W, H]).all(), (t, inside.min(0), inside.max(0))
+        (key_left, key_top), (key_right, key_bottom) = view.key
+        under_key = (flown[:, 0] < key_right) & (flown[:, 1] < key_bottom)
+        assert not under_key.any(), f"t = {t}: the trail runs under the key"
+        box = flown.max(axis=0) - flown.min(axis=0)
+        fills.append(box.max() / min(W, H))
+        assert fills[-1] >= 0.5, f"t = {t:g} s: the flown path spans {box} px"
+    print(f"{vehicle} {question}: fill of the shorter side from {min(fills):.2f} to {max(fills):.2f}")
+
+
+# --------------------------------------------------------------------- the key
+def colour_pixels(img, color, tol=0.08):
+    rgb = np.array([(color >> 16) & 255, (color >> 8) & 255, color & 255]) / 255
+    return (np.abs(img[..., :3] - rgb) < tol).all(axis=-1) & (img[..., 3] > 0.9 if img.shape[-1] == 4 else True)
+
+
+@pytest.mark.uses("A1", "A2", "A3")
+def test_the_live_viewer_gets_a_key_naming_each_runs_colour():
+    """The key is fixed to the camera (it faces it, however the view is turned) and shows a
+    swatch of every run's colour, as many as there are runs."""
+    import matplotlib.image
+    results = [ex.execute(run) for run in ex.question_runs("2d", 3)]
+    commands = sent(results)
+    key = drawn_object(commands, "/Cameras/default/rotated/<object>/key")
+    [image] = key["images"]
+    png = base64.b64decode(image["url"].split(",", 1)[1])
+    img = matplotlib.image.imread(io.BytesIO(png), format="png")
+    colours = [vz.COLORS[i % len(vz.COLORS)] for i in range(len(results))]
+    assert len(set(colours)) == len(results) == 8
+    counts = [int(colour_pixels(img, c).sum()) for c in colours]
+    assert min(counts) > 100, counts
+    assert key["materials"][0]["depthTest"] is False           # drawn over the scene
+    # the run names are the scene paths a viewer ticks on and off
+    assert {f"/meshcat/runs/{r.run.variant}/trail" for r in results} <= {
+        c["path"] for c in commands if c["type"] == "set_object"}
+
+
+# ------------------------------------------------------------------- snapshots
+def orange_pixels(img):
+    """Mask of the first run's colour (0xff6a00, shaded by the lights) in an RGB image."""
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    return (r > 0.6) & (g > 0.2) & (g < 0.55) & (b < 0.25)
+
+
+def below_key(mask, view):
+    mask = mask.copy()
+    mask[:int(math.ceil(view.key[1][1])) + 1] = False
+    return mask
+
+
+def vehicle_only_html(results):
+    """The offline HTML of ``results`` with every trail hidden: the only pixels in the
+    first run's colour below the key are then its vehicle's body."""
+    with vz.session() as vis:
+        vz.build_scene(vis, results)
+        for r in results:
+            vis["runs"][r.run.variant]["trail"].set_property("visible", False)
+        return vz.offline_html(vis)
+
+
+@needs_chromium
 def test_three_snapshots_differ_and_show_the_vehicle(html, tmp_path):
     import matplotlib.image
+    _, page = html
+    view = View(html_commands(page))
     images, orange_counts = [], []
     for t in (0.2, 1.0, 2.5):
-        path = vz.snapshot(html, t, tmp_path / f"snap_{t}.png")
+        path = vz.snapshot(page, t, tmp_path / f"snap_{t}.png")
         img = matplotlib.image.imread(path)[..., :3]
         images.append(img)
-        # the first run's body is orange (0xff6a00): it must be on screen
-        r, g, b = img[..., 0], img[..., 1], img[..., 2]
-        orange = (r > 0.6) & (g > 0.2) & (g < 0.55) & (b < 0.25)
+        orange = below_key(orange_pixels(img), view)      # the body and the trail
         assert orange.sum() > 30, f"vehicle not visible at t = {t}"
         orange_counts.append(int(orange.sum()))
         assert img.std() > 0.05                               # not a blank canvas
@@ -79,67 +327,90 @@ def test_three_snapshots_differ_and_show_the_vehicle(html, tmp_path):
     assert orange_counts[0] < orange_counts[2]
 
 
-def test_camera_fit_keeps_every_path_point_in_the_frame_and_fills_it():
-    """Without Chromium too: seen through the fitted camera (a pinhole with meshcat's 75 deg
-    vertical field of view, 4:3), every flown and desired point of question 2 lies inside the
-    frame, and the paths fill it (the frame is not much larger than needed)."""
-    results = [ex.execute(run, noise=False) for run in (ex.q2_3d("setpoint", total_time=4.0),
-                                                         ex.q2_3d("spiral"))]
-    points = vz.scene_points(results, planar=False)
-    assert points[:, 2].max() > 4.5                      # the spiral's top is in the set
-    direction = np.array(vz.VIEW_3D) / np.linalg.norm(vz.VIEW_3D)
-    target, d = vz.fit_view(points, direction, pad=0.0)
-    camera = target + d * direction
-    forward = -direction
-    right = np.cross(forward, [0.0, 0.0, 1.0])
-    right /= np.linalg.norm(right)
-    up = np.cross(right, forward)
-    rel = points - camera
-    depth = rel @ forward
-    assert depth.min() > 0                               # all in front of the camera
-    tan_v = np.tan(np.radians(75.0) / 2)
-    x, y = (rel @ right) / depth / (tan_v * 4 / 3), (rel @ up) / depth / tan_v   # -1..1 = frame
-    assert np.abs(x).max() < 1 and np.abs(y).max() < 1
-    assert max(np.abs(x).max(), np.abs(y).max()) > 0.85
-    assert abs(y.max() + y.min()) < 0.05                 # centred vertically
+def grid_lines(img, axis):
+    """Pixel positions of the grid's lines (light neutral grey) across ``axis`` (0: the
+    columns of vertical lines, 1: the rows of horizontal lines)."""
+    rgb = img[..., :3]
+    grey = ((np.ptp(rgb, axis=-1) < 0.04) & (rgb.mean(axis=-1) > 0.5)
+            & (rgb.mean(axis=-1) < 0.9))
+    share = grey.mean(axis=axis)                 # per column (axis 0) or per row (axis 1)
+    on = np.flatnonzero(share > 0.3)
+    lines, start = [], 0
+    for i in range(1, len(on) + 1):
+        if i == len(on) or on[i] != on[i - 1] + 1:
+            run = on[start:i]
+            lines.append(float(np.average(run, weights=share[run])))
+            start = i
+    return np.array(lines)
 
 
-def orange_pixels(img):
-    """Mask of the first run's colour (0xff6a00, shaded by the lights) in an RGB image."""
-    r, g, b = img[..., 0], img[..., 1], img[..., 2]
-    return (r > 0.6) & (g > 0.2) & (g < 0.55) & (b < 0.25)
-
-
-def vehicle_only_html(results):
-    """The offline HTML of ``results`` with every trail hidden: the only pixels in the
-    first run's colour are then its vehicle's body."""
-    with vz.session() as vis:
-        vz.build_scene(vis, results)
-        for r in results:
-            vis["runs"][r.run.variant]["trail"].set_property("visible", False)
-        return vz.offline_html(vis)
-
-
-@pytest.mark.skipif(vz.find_chromium() is None,
-                    reason="Chromium is not installed (apt-get install -y chromium)")
-@pytest.mark.parametrize("task, times", [("spiral", (1.0, 4.0, 8.0)), ("setpoint", (1.0, 4.0, 8.0))])
-def test_camera_keeps_the_vehicle_in_the_picture(task, times, tmp_path):
-    """`quadrotor.py 2 --task spiral --snapshots 1 4 8` (and the setpoint): the vehicle is in
-    every snapshot, away from the border, at a size one can see."""
+@needs_chromium
+@pytest.mark.uses("A1", "A2")
+def test_2d_snapshot_reads_the_settled_setpoint_against_the_grid(tmp_path):
+    """`python 2d.py 2 --setpoint 1 1 --snapshots 5`: the view is orthographic and the grid
+    lies in the vehicle's plane, so the grid's squares measure metres where the vehicle
+    flies: read against the grid lines found in the picture, the settled vehicle is at
+    [1, 1] within 2 % of the frame. The snapshot shows its time and the key."""
     import matplotlib.image
-    html = vehicle_only_html([ex.execute(ex.q2_3d(task))])
+    result = ex.execute(ex.q2_2d((1.0, 1.0)))               # noise on, the default seed
+    t = 5.0
+    k = int(np.sum(result.log.t <= t + 1e-9)) - 1
+    assert np.abs(result.log.p[k] - 1.0).max() < 0.02      # it has settled
+    page = vehicle_only_html([result])
+    view = View(html_commands(page))
+    img = matplotlib.image.imread(vz.snapshot(page, t, tmp_path / "settled.png"))[..., :3]
+
+    columns, rows = grid_lines(img, 0), grid_lines(img, 1)
+    assert len(columns) >= 3 and len(rows) >= 3, (columns, rows)
+    # every line found is where a grid line k * 0.5 m projects, in x and in y alike
+    values = np.arange(-4, 8) * vz.GRID_CELL
+    predicted_x = view.pixels(np.column_stack([values, np.zeros_like(values),
+                                               np.ones_like(values)]), t)[:, 0]
+    predicted_y = view.pixels(np.column_stack([np.ones_like(values), np.zeros_like(values),
+                                               values]), t)[:, 1]
+    for found, predicted in ((columns, predicted_x), (rows, predicted_y)):
+        assert np.abs(found[:, None] - predicted[None, :]).min(axis=1).max() < 2.0, found
+    cell_px = np.diff(columns).mean()
+    assert np.diff(rows).mean() == pytest.approx(cell_px, rel=0.01)   # squares are square
+    x1 = columns[np.argmin(np.abs(columns - predicted_x[values == 1.0]))]
+    y1 = rows[np.argmin(np.abs(rows - predicted_y[values == 1.0]))]
+
+    body = below_key(orange_pixels(img), view)
+    r, c = np.nonzero(body)
+    assert len(r) > 20, len(r)
+    assert abs(c.mean() - x1) <= 0.02 * W and abs(r.mean() - y1) <= 0.02 * H, (
+        c.mean(), r.mean(), x1, y1)
+    print(f"vehicle at ({c.mean():.1f}, {r.mean():.1f}) px, grid line x = 1 at {x1:.1f}, "
+          f"y = 1 at {y1:.1f}; a 0.5 m square is {cell_px:.1f} px")
+
+    # the key (the run's colour swatch) at the top left, the time at the top right
+    (left, top), (right, bottom) = view.key
+    key = img[int(top):int(bottom), int(left):int(right)]
+    assert orange_pixels(key).sum() > 20
+    label = img[:40, W - 200:]
+    assert (label.mean(axis=-1) < 0.3).sum() > 50           # the text "t = 5.00 s"
+
+
+@needs_chromium
+@pytest.mark.uses("B1", "B2")
+def test_camera_keeps_the_vehicle_in_the_picture(tmp_path):
+    """`quadrotor.py 2 --task spiral --snapshots 1 4 8`: the vehicle is in every snapshot,
+    away from the border, at a size one can see."""
+    import matplotlib.image
+    html = vehicle_only_html([ex.execute(ex.q2_3d("spiral"))])
+    view = View(html_commands(html))
     counts = {}
-    for t in times:
-        img = matplotlib.image.imread(vz.snapshot(html, t, tmp_path / f"{task}_{t}.png"))[..., :3]
-        rows, cols = np.nonzero(orange_pixels(img))
+    for t in (1.0, 4.0, 8.0):
+        img = matplotlib.image.imread(vz.snapshot(html, t, tmp_path / f"spiral_{t}.png"))[..., :3]
+        rows, cols = np.nonzero(below_key(orange_pixels(img), view))
         counts[t] = len(rows)
-        assert len(rows) > 20, f"{task}: vehicle not visible at t = {t} s ({len(rows)} pixels)"
-        height, width = img.shape[:2]
-        assert 0.02 * height < rows.mean() < 0.98 * height, (task, t, rows.mean())
-        assert 0.02 * width < cols.mean() < 0.98 * width, (task, t, cols.mean())
-    print(f"{task}: vehicle pixels at t = " + ", ".join(f"{t:g} s: {n}" for t, n in counts.items()))
+        assert len(rows) > 20, f"vehicle not visible at t = {t} s ({len(rows)} pixels)"
+        assert 0.02 * H < rows.mean() < 0.98 * H, (t, rows.mean())
+        assert 0.02 * W < cols.mean() < 0.98 * W, (t, cols.mean())
+    print("spiral: vehicle pixels at t = " + ", ".join(f"{t:g} s: {n}" for t, n in counts.items()))
 
 
+# ------------------------------------------------------------------ the front end
 @pytest.mark.uses("A1", "A2")
 def test_meshcat_failing_to_start_is_reported_once_and_the_run_completes(monkeypatch, capsys,
                                                                          tmp_path):

@@ -482,8 +482,8 @@ def add_key(vis, labels, colors):
     unit = 2 * HALF_HEIGHT / FRAME_SIZE[1]                  # camera units per frame pixel
     w, h = width * unit, height * unit
     texture = g.ImageTexture(image=g.PngImage(png))
-    material = g.MeshBasicMaterial(map=texture, transparent=True, depthTest=False,
-                                   depthWrite=False)
+    material = g.MeshBasicMaterial(map=texture, transparent=True, side=0,   # front face only
+                                   depthTest=False, depthWrite=False)
     key = vis["/Cameras/default/rotated/<object>/key"]       # a child of the camera
     key.set_object(g.Box([w, h, 1e-4]), material)
     key.set_transform(_translation([-HALF_WIDTH + EDGE / 2 + w / 2,
@@ -499,11 +499,18 @@ def _translation(p):
 
 class _DiscreteTrack:
     """A keyframe track whose value holds from one key to the next (three.js
-    InterpolateDiscrete); meshcat's own tracks interpolate linearly."""
+    InterpolateDiscrete); meshcat's own tracks interpolate linearly.
+
+    Each key after the first comes ``LEAD`` frames early: three.js keeps key times in
+    float32, which puts a key at frame k (k dt s) up to 5e-7 s after k dt; so early, the
+    value of step k holds at the time of step k itself.
+    """
+    LEAD = 1e-3                           # frames (10 us at 100 fps)
 
     def __init__(self, name, jstype, frames, values):
         from meshcat.animation import AnimationTrack
-        self.track = AnimationTrack(name, jstype, list(frames), list(values))
+        frames = [f - self.LEAD if f > 0 else f for f in frames]
+        self.track = AnimationTrack(name, jstype, frames, list(values))
 
     def lower(self):
         return dict(self.track.lower(), interpolation=DISCRETE)
