@@ -237,14 +237,15 @@ def test_every_question_keeps_the_flown_path_in_view_and_fills_the_frame(vehicle
     commands = sent(results)
     view, clips = View(commands), tracks(commands)
     horizon = max(r.log.t[-1] for r in results)
-    radius = vz.VEHICLE_RADIUS
     fills = []
     for t in [*range(1, math.floor(horizon) + 1), horizon]:
         flown = np.concatenate([view.pixels(trail_at(commands, clips, r.run.variant, t), t)
                                 for r in results])
         vehicles = np.concatenate([view.pixels(value_at(
             clips[f"/meshcat/runs/{r.run.variant}/quad"][".position"], t), t) for r in results])
-        pad = radius * view.scale(t) / view.height * H           # drawn radius (px)
+        size = value_at(clips[f"/meshcat/runs/{results[0].run.variant}/quad"][".scale"], t)[0]
+        pad = vz.VEHICLE_RADIUS * size * view.scale(t) / view.height * H   # drawn radius (px)
+        assert pad > 20                                          # a vehicle one can see
         inside = np.concatenate([flown, vehicles - pad, vehicles + pad])
         assert inside.min() >= 0 and (inside <= [W, H]).all(), (t, inside.min(0), inside.max(0))
         (key_left, key_top), (key_right, key_bottom) = view.key
@@ -319,7 +320,7 @@ def test_three_snapshots_differ_and_show_the_vehicle(html, tmp_path):
         orange = below_key(orange_pixels(img), view)      # the body and the trail
         assert orange.sum() > 30, f"vehicle not visible at t = {t}"
         orange_counts.append(int(orange.sum()))
-        assert img.std() > 0.05                               # not a blank canvas
+        assert (np.abs(img - 1.0).max(axis=-1) > 0.2).mean() > 0.01   # not a blank canvas
     for i in range(3):
         for j in range(i + 1, 3):
             assert np.abs(images[i] - images[j]).mean() > 1e-4, (i, j)

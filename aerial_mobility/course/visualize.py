@@ -1,20 +1,29 @@
 """meshcat animation of a question's runs: watch, export to HTML, take snapshots.
 
 One scene for both vehicles. The quadrotor is drawn from meshcat primitives
-(a body, four arms, four rotor discs and a red front marker), enlarged
-``VEHICLE_SCALE`` times so that it is visible on metre-sized trajectories.
+(a body, four arms, four rotor discs and a red front marker), drawn at one size on
+the screen (``VEHICLE_ON_SCREEN``) however wide the view: a symbol, not to scale (the real
+one, 9 cm across, would be a dot on metre-sized trajectories).
 The planar vehicle is the same model seen from the side: its (x, y) plane is
 drawn as the world x-z plane with the camera looking along +y.
 
-The camera frames the whole question: every run's flown and desired path and a
-grid just larger than them (:func:`set_camera`), seen in a three-quarter view
-(3D) or face-on (2D), so that the vehicle is in the picture at every time, in
-the live viewer, the ``--html`` export and the ``--snapshots``.
-
 Each run of a question gets its own scene path ``/runs/<variant>`` (vehicle,
-desired trajectory as a grey line, actual path as a coloured trail); all runs
-play together in one animation at real time, and each can be shown or hidden
-with its checkbox in the viewer's "Scene" menu.
+desired trajectory as a grey line, actual path as a trail in the run's colour);
+all runs play together in one animation at real time, and each can be shown or
+hidden with its checkbox in the viewer's "Scene" menu. What the animation shows
+is what was flown, when it was flown, at its true scale:
+
+- the trail at time t is the path flown up to t: one line per run, of which the
+  animation draws the points of every step up to t (:func:`build_scene`);
+- the camera is orthographic, the 2D grid lies in the vehicle's plane: grid squares
+  measure metres where the vehicle flies (:func:`add_camera`, :func:`add_grid`);
+- the framing follows the flight: at every step the scene is moved and scaled so that
+  the path flown so far fills the frame (:func:`framing`);
+- a key fixed to the camera names each run's colour (:func:`add_key`); the HTML
+  export and the snapshots show the animation's time (:data:`TIME_LABEL`).
+
+The live viewer, the ``--html`` export and the ``--snapshots`` (that HTML rendered
+by headless Chromium) get the same commands.
 
 The meshcat server is a subprocess listening on 127.0.0.1 only; :func:`session`
 guarantees it never outlives this process (normal exit, exceptions, Ctrl-C,
@@ -40,10 +49,9 @@ from ..math_utils import quat_to_R
 from .files import atomic_path, atomic_write
 from .plotting import FIGURE_DIR
 
-VEHICLE_SCALE = 3.0
-ARM = 0.0325 * VEHICLE_SCALE          # drawn arm offset (m)
+ARM = 0.0325                          # arm offset of the model (m), as the vehicles'
 COLORS = (0xff6a00, 0x1f77b4, 0x2ca02c, 0x9467bd, 0x8c564b, 0xe377c2, 0x17becf,
-          0xbcbd22, 0x7f7f7f, 0xd62728)
+          0xbcbd22, 0x000000, 0xd62728)
 FRAME_STRIDE = 1                      # one animation keyframe per simulation step (100 fps)
 CHROMIUM_CANDIDATES = ("chromium", "chromium-browser", "google-chrome")
 
@@ -344,8 +352,9 @@ HALF_WIDTH = HALF_HEIGHT * FRAME_SIZE[0] / FRAME_SIZE[1]
 CAMERA_DISTANCE = 100.0               # camera units from the origin, far from the scaled scene
 VIEW_3D = (-1.0, -1.4, 1.1)          # three-quarter view: from front-left, above (world frame)
 VIEW_2D = (0.0, -1.0, 0.0)            # the planar x-z plane seen face-on, looking along +y
-VEHICLE_RADIUS = 1.6 * ARM            # drawn vehicle: arm tip plus rotor disc (m)
-MIN_SPAN = 0.3                        # m: the framed box is at least this wide and high
+VEHICLE_RADIUS = 1.6 * ARM            # the model's radius: arm tip plus rotor disc (m)
+VEHICLE_ON_SCREEN = 0.09              # its drawn radius (camera units: 32 px of 720)
+MIN_SPAN = 0.6                        # m: the framed box is at least this wide and high
 EDGE = 0.04                           # camera units kept free at the frame's edges
 GRID_CELL = 0.5                       # grid spacing (m)
 GRID_BEHIND = 0.01                    # 2D: the grid lies just behind the vehicle's plane (m)
@@ -404,9 +413,9 @@ def framing(results, planar, n_frames, key_height=0.0):
 
     At frame k the box framed holds, in the view plane, every run's flown and desired
     positions up to step k (a run that ended stays at its last sample), at least
-    ``MIN_SPAN`` wide and high, with the drawn vehicle's radius around it. It is scaled
-    to fill the frame below the key (``key_height`` camera units at the top), less
-    ``EDGE`` at the edges, and centred there. A world point ``p`` is drawn at
+    ``MIN_SPAN`` wide and high. It is scaled to fill the frame below the key
+    (``key_height`` camera units at the top), less ``EDGE`` at the edges and the drawn
+    vehicle's radius ``VEHICLE_ON_SCREEN`` around it, and centred there. A world point ``p`` is drawn at
     ``scale * p + position`` (camera units; the camera looks at the origin).
     """
     w, right, up = view_basis(planar)
@@ -421,9 +430,9 @@ def framing(results, planar, n_frames, key_height=0.0):
             highs.append(high)
     low, high = np.min(lows, axis=0), np.max(highs, axis=0)
     centre = (low + high) / 2
-    span = np.maximum(high - low, MIN_SPAN) + 2 * VEHICLE_RADIUS
-    width = 2 * (HALF_WIDTH - EDGE)
-    height = 2 * (HALF_HEIGHT - EDGE) - key_height
+    span = np.maximum(high - low, MIN_SPAN)
+    width = 2 * (HALF_WIDTH - EDGE - VEHICLE_ON_SCREEN)
+    height = 2 * (HALF_HEIGHT - EDGE - VEHICLE_ON_SCREEN) - key_height
     scale = np.minimum(width / span[:, 0], height / span[:, 1])
     middle = np.array([0.0, -key_height / 2, 0.0])               # of the free frame
     position = (middle - scale[:, None] * centre) @ basis         # back to world axes
@@ -534,7 +543,7 @@ def build_scene(vis, results):
     """Draw every run and load one animation of all of them; return the duration (s).
 
     The animation has one keyframe per simulation step (``FRAME_STRIDE``): each vehicle's
-    pose, each trail's length (a trail of the whole flown path, of which the first k + 1
+    pose and size, each trail's length (a trail of the whole flown path, of which the first k + 1
     points are drawn from step k until step k + 1: the path flown up to that time) and the
     scene's framing (:func:`framing`).
     """
@@ -574,6 +583,9 @@ def build_scene(vis, results):
         _track(anim, run_vis["trail"]["<object>"], "geometry[drawRange].count", "number",
                [int(n) for n in drawn], discrete=True)
     scale, position = framing(results, planar, n_frames, key_height)
+    size = np.repeat((VEHICLE_ON_SCREEN / VEHICLE_RADIUS / scale)[:, None], 3, axis=1)
+    for result in results:                        # the vehicles keep their size on screen
+        _track(anim, vis["runs"][result.run.variant]["quad"], "scale", "vector3", size)
     _track(anim, vis, "position", "vector3", position)
     _track(anim, vis, "scale", "vector3", np.repeat(scale[:, None], 3, axis=1))
     vis.set_animation(anim, play=True, repetitions=1)
