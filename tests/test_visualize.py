@@ -23,8 +23,8 @@ from aerial_mobility.course import visualize as vz
 
 XML_NAMESPACE = "http://www.w3.org/1999/xhtml"
 W, H = vz.FRAME_SIZE
-needs_chromium = pytest.mark.skipif(vz.find_chromium() is None,
-                                    reason="Chromium is not installed (apt-get install -y chromium)")
+needs_chromium = pytest.mark.skipif(
+    vz.find_chromium() is None, reason="Chromium is not installed (apt-get install -y chromium)")
 
 
 # ------------------------------------------------------------ reading the scene back
@@ -119,9 +119,10 @@ class View:
             [move] = [c["matrix"] for c in commands if c["type"] == "set_transform"
                       and c["path"] == "/Cameras/default/rotated/<object>/key"]
             x, y = move[12], move[13]                                # column-major 4x4
-            corners = self.camera_to_pixels(np.array([[x - box["width"] / 2, y + box["height"] / 2],
-                                                      [x + box["width"] / 2, y - box["height"] / 2]]))
-            self.key = corners                      # [[left, top], [right, bottom]] in px
+            half = np.array([box["width"], box["height"]]) / 2
+            # [[left, top], [right, bottom]] in px
+            self.key = self.camera_to_pixels(np.array([[x - half[0], y + half[1]],
+                                                       [x + half[0], y - half[1]]]))
 
     def camera_to_pixels(self, uv):
         return np.column_stack([(uv[:, 0] - self.left) / self.width * W,
@@ -254,13 +255,15 @@ def test_every_question_keeps_the_flown_path_in_view_and_fills_the_frame(vehicle
         box = flown.max(axis=0) - flown.min(axis=0)
         fills.append(box.max() / min(W, H))
         assert fills[-1] >= 0.5, f"t = {t:g} s: the flown path spans {box} px"
-    print(f"{vehicle} {question}: fill of the shorter side from {min(fills):.2f} to {max(fills):.2f}")
+    print(f"{vehicle} {question}: the flown path spans {min(fills):.2f} to {max(fills):.2f} "
+          "of the shorter side")
 
 
 # --------------------------------------------------------------------- the key
 def colour_pixels(img, color, tol=0.08):
+    """Mask of the opaque pixels of an RGBA image within ``tol`` of ``color``."""
     rgb = np.array([(color >> 16) & 255, (color >> 8) & 255, color & 255]) / 255
-    return (np.abs(img[..., :3] - rgb) < tol).all(axis=-1) & (img[..., 3] > 0.9 if img.shape[-1] == 4 else True)
+    return (np.abs(img[..., :3] - rgb) < tol).all(axis=-1) & (img[..., 3] > 0.9)
 
 
 @pytest.mark.uses("A1", "A2", "A3")

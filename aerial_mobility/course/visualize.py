@@ -408,15 +408,16 @@ def _running_box(values):
     return np.minimum.accumulate(values, axis=0), np.maximum.accumulate(values, axis=0)
 
 
-def framing(results, planar, n_frames, key_height=0.0):
-    """Scale and offset of the scene at every frame: ``(scale (n,), position (n, 3))``.
+def framing(results, planar, steps, key_height=0.0):
+    """Scale and offset of the scene at the given steps: ``(scale (n,), position (n, 3))``.
 
-    At frame k the box framed holds, in the view plane, every run's flown and desired
+    At step k the box framed holds, in the view plane, every run's flown and desired
     positions up to step k (a run that ended stays at its last sample), at least
     ``MIN_SPAN`` wide and high. It is scaled to fill the frame below the key
     (``key_height`` camera units at the top), less ``EDGE`` at the edges and the drawn
-    vehicle's radius ``VEHICLE_ON_SCREEN`` around it, and centred there. A world point ``p`` is drawn at
-    ``scale * p + position`` (camera units; the camera looks at the origin).
+    vehicle's radius ``VEHICLE_ON_SCREEN`` around it, and centred there. A world point
+    ``p`` is drawn at ``scale * p + position`` (camera units; the camera looks at the
+    origin). The box only grows, so the scale only decreases.
     """
     w, right, up = view_basis(planar)
     basis = np.stack([right, up, w])                         # rows: view coordinates
@@ -424,10 +425,9 @@ def framing(results, planar, n_frames, key_height=0.0):
     for r in results:
         for p in (r.log.p, r.log.ref.p):
             q = world_points(p, planar) @ basis.T                # (N, 3) view coordinates
-            q = q[np.minimum(np.arange(n_frames), len(q) - 1)]
-            low, high = _running_box(q)
-            lows.append(low)
-            highs.append(high)
+            low, high = _running_box(q[np.minimum(np.arange(steps[-1] + 1), len(q) - 1)])
+            lows.append(low[steps])
+            highs.append(high[steps])
     low, high = np.min(lows, axis=0), np.max(highs, axis=0)
     centre = (low + high) / 2
     span = np.maximum(high - low, MIN_SPAN)
@@ -582,7 +582,7 @@ def build_scene(vis, results):
         drawn = np.minimum(steps, len(result.log.t) - 1) + 1     # points 0..k at step k
         _track(anim, run_vis["trail"]["<object>"], "geometry[drawRange].count", "number",
                [int(n) for n in drawn], discrete=True)
-    scale, position = framing(results, planar, n_frames, key_height)
+    scale, position = framing(results, planar, steps, key_height)
     size = np.repeat((VEHICLE_ON_SCREEN / VEHICLE_RADIUS / scale)[:, None], 3, axis=1)
     for result in results:                        # the vehicles keep their size on screen
         _track(anim, vis["runs"][result.run.variant]["quad"], "scale", "vector3", size)
