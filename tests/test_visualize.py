@@ -443,3 +443,21 @@ def test_snapshots_without_chromium_fail_in_one_line(monkeypatch, capsys, tmp_pa
     err = capsys.readouterr().err.strip().splitlines()
     assert status == cli.EXIT_FAILED
     assert len(err) == 1 and "apt-get install -y chromium" in err[0]
+
+
+def test_the_server_replays_animations_after_the_objects_they_animate():
+    """A browser connecting to the live viewer, and the --html export, get the scene in the
+    order of meshcat's tree walk (root first, and the animation is stored at the root);
+    our server moves every animation after all objects, properties and transforms."""
+    from meshcat.servers.tree import SceneTree, find_node
+    from aerial_mobility.course import meshcat_server
+    tree = SceneTree()
+    tree.animation = b"animation"
+    find_node(tree, ["meshcat", "runs", "a", "trail"]).object = b"trail"
+    find_node(tree, ["meshcat", "runs", "a", "trail"]).properties = [b"visible"]
+    find_node(tree, ["Cameras", "default"]).transform = b"camera"
+    replay = []
+    for node in meshcat_server.animations_last(tree):
+        replay += [x for x in (node.object, *node.properties, node.transform, node.animation)
+                   if x is not None]
+    assert replay == [b"trail", b"visible", b"camera", b"animation"]
