@@ -543,9 +543,9 @@ def build_scene(vis, results):
     """Draw every run and load one animation of all of them; return the duration (s).
 
     The animation has one keyframe per simulation step (``FRAME_STRIDE``): each vehicle's
-    pose and size, each trail's length (a trail of the whole flown path, of which the first k + 1
-    points are drawn from step k until step k + 1: the path flown up to that time) and the
-    scene's framing (:func:`framing`).
+    pose and size, each trail's length (a line of the whole flown path, of which the first
+    k + 1 points are drawn from step k until step k + 1: the path flown up to that time)
+    and the scene's framing (:func:`framing`).
     """
     import meshcat.transformations as tf
     import meshcat.geometry as g
