@@ -310,14 +310,40 @@ def vehicle_only_html(results):
         return vz.offline_html(vis)
 
 
+def running_with(text):
+    """PIDs of the processes whose command line names ``text`` (a unique temporary dir)."""
+    from pathlib import Path
+    found = []
+    for entry in Path("/proc").glob("[0-9]*"):
+        try:
+            if text.encode() in (entry / "cmdline").read_bytes():
+                found.append(int(entry.name))
+        except OSError:
+            pass
+    return found
+
+
 @needs_chromium
-def test_three_snapshots_differ_and_show_the_vehicle(html, tmp_path):
+def test_three_snapshots_differ_and_show_the_vehicle(html, tmp_path, monkeypatch):
+    """... and no Chromium process (its crash handler, which leaves the process group,
+    included) outlives a snapshot."""
     import matplotlib.image
+    import tempfile
+    workdirs = []
+
+    class Recorded(tempfile.TemporaryDirectory):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            workdirs.append(self.name)
+
+    monkeypatch.setattr(vz.tempfile, "TemporaryDirectory", Recorded)
     _, page = html
     view = View(html_commands(page))
     images, orange_counts = [], []
     for t in (0.2, 1.0, 2.5):
         path = vz.snapshot(page, t, tmp_path / f"snap_{t}.png")
+        if sys.platform.startswith("linux"):
+            assert running_with(workdirs[-1]) == [], "a Chromium process outlived the snapshot"
         img = matplotlib.image.imread(path)[..., :3]
         images.append(img)
         orange = below_key(orange_pixels(img), view)      # the body and the trail

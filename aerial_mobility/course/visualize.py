@@ -668,7 +668,7 @@ def snapshot(html, time, path, chromium=None, size=FRAME_SIZE, timeout=90):
                "--disable-component-update", "--disable-sync", "--hide-scrollbars",
                f"--user-data-dir={tmp}/profile", f"--window-size={size[0]},{size[1]}",
                "--virtual-time-budget=3000", f"--screenshot={shot}", page_file.as_uri()]
-        returncode, stderr = _run_chromium(cmd, timeout)
+        returncode, stderr = _run_chromium(cmd, timeout, tmp)
         if shot.stat().st_size == 0:          # atomic_path made it empty; Chromium wrote nothing
             last = stderr.decode(errors="replace").strip().splitlines()[-1:]
             raise RuntimeError(f"Chromium wrote no screenshot (exit {returncode})"
@@ -676,11 +676,17 @@ def snapshot(html, time, path, chromium=None, size=FRAME_SIZE, timeout=90):
     return path
 
 
-def _run_chromium(cmd, timeout):
-    """Run Chromium in its own process group, killed as a group however it ends (its
-    helper processes too); raises ``subprocess.TimeoutExpired`` after ``timeout`` s."""
+def _run_chromium(cmd, timeout, workdir):
+    """Run Chromium in its own process group, killed as a group however it ends; raises
+    ``subprocess.TimeoutExpired`` after ``timeout`` s.
+
+    Its crash handler leaves the group (it forks twice, into a group of its own); with
+    its configuration under ``workdir`` (XDG_CONFIG_HOME), it is found there and killed
+    too. Nothing else names ``workdir``, a fresh temporary directory.
+    """
+    env = dict(os.environ, XDG_CONFIG_HOME=str(Path(workdir) / "config"))
     proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, start_new_session=True)
+                            stderr=subprocess.PIPE, env=env, start_new_session=True)
     try:
         _, stderr = proc.communicate(timeout=timeout)   # EOF once every helper has gone
         return proc.returncode, stderr
@@ -690,6 +696,24 @@ def _run_chromium(cmd, timeout):
         except (ProcessLookupError, PermissionError):
             pass
         proc.wait()
+        for pid in processes_naming(workdir):
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+
+
+def processes_naming(text):
+    """PIDs of the running processes whose command line contains ``text`` (Linux /proc;
+    elsewhere none are found)."""
+    found, needle = [], str(text).encode()
+    for entry in Path("/proc").glob("[0-9]*"):
+        try:
+            if needle in (entry / "cmdline").read_bytes():
+                found.append(int(entry.name))
+        except OSError:
+            continue
+    return found
 
 
 def snapshot_paths(results, times, directory=FIGURE_DIR):
