@@ -354,6 +354,8 @@ VIEW_3D = (-1.0, -1.4, 1.1)          # three-quarter view: from front-left, abov
 VIEW_2D = (0.0, -1.0, 0.0)            # the planar x-z plane seen face-on, looking along +y
 VEHICLE_RADIUS = 1.6 * ARM            # the model's radius: arm tip plus rotor disc (m)
 VEHICLE_ON_SCREEN = 0.14              # its drawn radius (camera units: 50 px of 720)
+GOAL_RADIUS = 0.02                    # m: the goal's ball (the reference's last point)
+GOAL_ON_SCREEN = 0.018                # its drawn radius (camera units: 6.5 px of 720)
 MIN_SPAN = 0.6                        # m: the framed box is at least this wide and high
 EDGE = 0.04                           # camera units kept free at the frame's edges
 GRID_CELL = 0.5                       # grid spacing (m)
@@ -564,7 +566,7 @@ def build_scene(vis, results):
         add_vehicle(run_vis["quad"], color)
         desired = world_points(log.ref.p, planar)
         add_line(run_vis["desired"], desired, 0x888888, 1)
-        run_vis["goal"].set_object(g.Sphere(0.02), g.MeshLambertMaterial(color=0x888888))
+        run_vis["goal"].set_object(g.Sphere(GOAL_RADIUS), g.MeshLambertMaterial(color=0x888888))
         run_vis["goal"].set_transform(tf.translation_matrix(desired[-1]))
         add_line(run_vis["trail"], world_points(log.p, planar), color, 2)
     add_grid(vis["grid"], scene_points(results, planar), planar)
@@ -584,8 +586,10 @@ def build_scene(vis, results):
                [int(n) for n in drawn], discrete=True)
     scale, position = framing(results, planar, steps, key_height)
     size = np.repeat((VEHICLE_ON_SCREEN / VEHICLE_RADIUS / scale)[:, None], 3, axis=1)
-    for result in results:                        # the vehicles keep their size on screen
+    goal = np.repeat((GOAL_ON_SCREEN / GOAL_RADIUS / scale)[:, None], 3, axis=1)
+    for result in results:                        # vehicles and goals keep their size on screen
         _track(anim, vis["runs"][result.run.variant]["quad"], "scale", "vector3", size)
+        _track(anim, vis["runs"][result.run.variant]["goal"], "scale", "vector3", goal)
     _track(anim, vis, "position", "vector3", position)
     _track(anim, vis, "scale", "vector3", np.repeat(scale[:, None], 3, axis=1))
     vis.set_animation(anim, play=True, repetitions=1)
