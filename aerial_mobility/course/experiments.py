@@ -10,9 +10,10 @@ order (:func:`all_runs_2d`, :func:`all_runs_3d`), and the builders ``q2_2d`` ...
 computes its metrics; :func:`execute_seeds` does so for several seeds as one
 batch. A :class:`Summary` is what a table row and a JSON entry show.
 """
+import functools
 import math
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -20,8 +21,9 @@ from .. import metrics
 from ..validation import MAX_TOTAL_TIME
 from .runs import CONTROLLERS as CONTROLLER_NAMES
 from .runs import (AXES, BEST_KI, CONSTANT_DISTURBANCE, DEFAULT_SEED, DISTURBANCES,  # noqa: F401
-                   GAIN_NAMES, GAINS_2D, GAINS_3D, KI_VALUES, L1_DEFAULTS, LQR_Q, LQR_R, Run,
-                   VEHICLES, constant_disturbance, make_robot, null_metrics,
+                   GAIN_NAMES, GAINS_2D, GAINS_3D, KI_VALUES, L1_DEFAULTS, LQR_Q, LQR_R,
+                   MAX_VARIANT, Run,
+                   VEHICLES, constant_disturbance, make_robot, null_metrics, slug,
                    time_variant_disturbance)
 from .simulation import CONTROLLERS, simulate
 
@@ -194,7 +196,8 @@ def execute_seeds(run, n_seeds, seed=DEFAULT_SEED, noise=True):
 
 # ------------------------------------------------------------------ 2D runs
 def q2_2d(setpoint=(1.0, 1.0), gains=GAINS_2D["tuned"], total_time=None, name=None):
-    return Run(2, "2d", setpoint=setpoint, gains=gains, total_time=total_time, name=name)
+    return _named(Run(2, "2d", setpoint=setpoint, gains=gains, total_time=total_time,
+                      name=name))
 
 
 def q3_2d(controller="lqr", setpoint=(1.0, 1.0), Q=None, R=None, theta0=0.0, gains=None,
@@ -203,20 +206,20 @@ def q3_2d(controller="lqr", setpoint=(1.0, 1.0), Q=None, R=None, theta0=0.0, gai
         Q, R = Q or LQR_Q, R or LQR_R
     else:
         gains = gains or GAINS_2D["tuned"]
-    return Run(3, "2d", controller, setpoint=setpoint, gains=gains, Q=Q, R=R, theta0=theta0,
-               total_time=total_time, name=name)
+    return _named(Run(3, "2d", controller, setpoint=setpoint, gains=gains, Q=Q, R=R,
+                      theta0=theta0, total_time=total_time, name=name))
 
 
 def q4_2d(no_ad=False, no_vd=False, gains=GAINS_2D["tuned"], total_time=None, name=None):
     dropped = ("a",) * bool(no_ad) + ("v",) * bool(no_vd)
-    return Run(4, "2d", path="figure8", dropped=dropped, gains=gains, total_time=total_time,
-               name=name)
+    return _named(Run(4, "2d", path="figure8", dropped=dropped, gains=gains,
+                      total_time=total_time, name=name))
 
 
 def q5_2d(reference="poly", feedforward="flat", total_time=2 * math.pi,
           gains=GAINS_2D["tuned"], name=None):
-    return Run(5, "2d", path=reference, feedforward=feedforward, gains=gains,
-               total_time=total_time, name=name)
+    return _named(Run(5, "2d", path=reference, feedforward=feedforward, gains=gains,
+                      total_time=total_time, name=name))
 
 
 def all_runs_2d(question):
@@ -238,16 +241,17 @@ def all_runs_2d(question):
             q3_2d(controller="cascaded", theta0=math.pi / 3, name="cascaded_theta0_pi_3"),
         ]
     if question == 4:
-        return [q4_2d(), q4_2d(no_ad=True), q4_2d(no_ad=True, no_vd=True)]
+        return [q4_2d(name="figure8_full"), q4_2d(no_ad=True, name="figure8_without_a_d"),
+                q4_2d(no_ad=True, no_vd=True, name="figure8_without_a_d_and_v_d")]
     if question == 5:
-        return [q5_2d(ref, ff, T) for T in (2 * math.pi, 2.0)
+        return [q5_2d(ref, ff, T, name=f"{ref}_{ff}_T{T:.3g}") for T in (2 * math.pi, 2.0)
                 for ref, ff in (("poly", "flat"), ("naive", "zero"), ("poly", "zero"))]
     raise ValueError(f"question must be 2..5 for 2d.py, got {question}")
 
 
 # ------------------------------------------------------------------ 3D runs
 def q2_3d(task="setpoint", yaw="zero", gains=GAINS_3D["tuned"], total_time=None, name=None):
-    return Run(2, "3d", path=task, yaw=yaw, gains=gains, total_time=total_time, name=name)
+    return _named(Run(2, "3d", path=task, yaw=yaw, gains=gains, total_time=total_time, name=name))
 
 
 def q3_3d(task="setpoint", controller="integral", disturbance="constant", ki=None, A_s=None,
@@ -257,8 +261,9 @@ def q3_3d(task="setpoint", controller="integral", disturbance="constant", ki=Non
     if controller == "l1":
         A_s = L1_DEFAULTS["A_s"] if A_s is None else A_s
         lpf_alpha = L1_DEFAULTS["lpf_alpha"] if lpf_alpha is None else lpf_alpha
-    return Run(3, "3d", controller, path=task, disturbance=disturbance, K_I=ki, A_s=A_s,
-               lpf_alpha=lpf_alpha, gains=gains, total_time=total_time, name=name)
+    return _named(Run(3, "3d", controller, path=task, disturbance=disturbance, K_I=ki,
+                      A_s=A_s, lpf_alpha=lpf_alpha, gains=gains, total_time=total_time,
+                      name=name))
 
 
 def all_runs_3d(question):
@@ -285,4 +290,67 @@ def question_runs(vehicle, question, options=None, single=False):
     (``single``: that one even without options, e.g. the base run of a sweep)."""
     if not options and not single:
         return all_runs_2d(question) if vehicle == "2d" else all_runs_3d(question)
-    return [BUILDERS[vehicle, question](**options)]
+    return [BUILDERS[vehicle, question](**(options or {}))]
+
+
+# ------------------------------------------------------------------ names
+#: The parameters always in a derived name (the others only where they differ from the
+#: question's default run), in the order the name lists them.
+NAMED = {("2d", 2): ("setpoint", "gains"), ("2d", 3): ("controller", "setpoint"),
+         ("2d", 4): ("reference",), ("2d", 5): ("reference", "feedforward", "T"),
+         ("3d", 2): ("task",), ("3d", 3): ("task", "disturbance", "controller")}
+MAX_NAME = MAX_VARIANT      # characters (with the horizon): every file name is < 80
+
+
+def _named(run):
+    """``run`` with its :func:`variant_name` (the builders name every run they make; the
+    cells of a sweep keep the name of its base run)."""
+    return run if run.name else replace(run, name=variant_name(run))
+
+
+@functools.lru_cache(maxsize=512)
+def variant_name(run):
+    """The name of a run in tables, JSON and file names, from what was run.
+
+    A run that is one of its question's experiments (the same fields, whatever the
+    horizon) gets that experiment's name (``spiral_tuned``), however it was selected;
+    any other run a name made of the question's own parameters (:data:`NAMED`) and
+    those that differ from the question's default run, e.g. ``setpoint_2_1_tuned`` or
+    ``spiral_gains_8_4_150_25`` (:attr:`Run.variant` cuts a long one).
+    """
+    key = replace(run, name=None, swept=(),
+                  **({} if (run.vehicle, run.question) == ("2d", 5) else {"total_time": None}))
+    for known in question_runs(run.vehicle, run.question):
+        if replace(known, name=None) == key:
+            return known.name
+    default = BUILDERS[run.vehicle, run.question](name="default").params
+    named = NAMED[run.vehicle, run.question]
+    parts = []
+    for k in named + tuple(k for k in run.params if k not in named):
+        value = run.params.get(k)
+        if (value is not None and k not in run.swept and k != "total_time"
+                and (k in named or value != default.get(k))):
+            parts.append(_name_part(run, k, value))
+    return slug("_".join(p for p in parts if p))
+
+
+def _name_part(run, key, value):
+    numbers = lambda values: "_".join(f"{v:g}" for v in values)
+    if key == "gains":
+        sets = GAINS_2D if run.vehicle == "2d" else GAINS_3D
+        return next((n for n, g in sets.items() if tuple(value) == g), "gains_" + numbers(value))
+    if key == "setpoint":
+        return "setpoint_" + numbers(value)
+    if key in ("Q", "R"):
+        return f"{key}_" + numbers(value)
+    if key == "controller" and value == "integral" and run.question == 3 and run.vehicle == "3d":
+        return f"ki_{run.K_I:g}"
+    if key == "K_I":
+        return "" if "controller" in NAMED[run.vehicle, run.question] else f"ki_{value:g}"
+    if key == "T":
+        return f"T{value:.3g}"
+    if key in ("yaw", "theta0"):
+        return f"{key}_{value:g}" if key == "theta0" else f"yaw_{value}"
+    if key in ("A_s", "lpf_alpha"):
+        return f"{'As' if key == 'A_s' else 'alpha'}_{value:g}"
+    return str(value).replace(" ", "_")

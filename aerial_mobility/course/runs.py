@@ -10,6 +10,7 @@ the vehicle checks the values it owns when the settings are applied
 (:func:`make_robot`); both raise :class:`~aerial_mobility.validation.InvalidValue`
 naming the field at fault.
 """
+import hashlib
 import math
 from dataclasses import dataclass, replace
 from functools import cached_property
@@ -78,6 +79,19 @@ def param_text(value):
     if isinstance(value, (list, tuple)):
         return fmt(value)
     return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+#: Characters of a variant name (a cell's gains aside): with ``3d_q3_`` before it and the
+#: longest suffix after it (``_sweep_K_Ptau_K_Dtau_overshoot.png``) a file name is < 80.
+MAX_VARIANT = 39
+
+
+def _cut(name):
+    """``name``, or if longer than :data:`MAX_VARIANT` its first 32 characters and 6 hex
+    digits of a hash of the whole name (still one name per run)."""
+    if len(name) <= MAX_VARIANT:
+        return name
+    return name[:32] + "_" + hashlib.sha1(name.encode()).hexdigest()[:6]
 
 
 def slug(text):
@@ -272,25 +286,16 @@ class Run:
 
     @property
     def variant(self):
-        """The run's name in tables, JSON and file names."""
+        """The run's name in tables, JSON and file names: its ``name`` (every run the
+        question builders make has one: :func:`~aerial_mobility.course.experiments.variant_name`;
+        else its parameters) and a non-default horizon (``_T3``), at most
+        :data:`MAX_VARIANT` characters; then a sweep cell's gains (``_K_P_6``, JSON only)."""
         horizon = ("" if math.isclose(self.total_time, DEFAULT_TOTAL_TIME[self.vehicle])
                    or self.question == 5 else f"_T{self.total_time:.4g}")
         cell = "".join(f"_{k}_{self.gain(k):g}" for k in self.swept)
-        if self.name:
-            return slug(self.name + horizon + cell)
-        p = self.params
-        if (self.vehicle, self.question) == ("2d", 2):
-            text = f"setpoint_{fmt(p['setpoint'])}_gains_{fmt(p['gains'])}"
-        elif (self.vehicle, self.question) == ("2d", 4):
-            text = "figure8_" + p["reference"]
-        elif (self.vehicle, self.question) == ("2d", 5):
-            text = f"{self.path}_{self.feedforward or 'zero'}_T{self.total_time:.3g}"
-        elif (self.vehicle, self.question) == ("3d", 2):
-            text = f"{self.path}_yaw_{p['yaw']}_gains_{fmt(p['gains'])}"
-        else:
-            text = "_".join(f"{k}_{param_text(v)}" for k, v in p.items()
-                            if k != "total_time" and k not in self.swept)
-        return slug(text + horizon + cell)
+        name = self.name or "_".join(f"{k}_{param_text(v)}" for k, v in self.params.items()
+                                     if k != "total_time" and k not in self.swept)
+        return _cut(slug(name + horizon)) + ("_" + slug(cell) if cell else "")
 
 
 def make_robot(run, seed=None, noise=True):
