@@ -211,8 +211,12 @@ already works and should not need changing.
 
 ## Set up
 
+Python 3.10 or newer; the command makes a virtual environment `.venv` and installs into it
+(on Debian/Ubuntu, if it says "ensurepip is not available": `sudo apt-get install python3-venv`).
+In a new shell, `. .venv/bin/activate` first.
+
 ```bash
-pip install -e ".[test]"
+python3 -m venv .venv && . .venv/bin/activate && pip install -e ".[test]" && pytest
 ```
 
 ## What to complete
