@@ -1,5 +1,6 @@
 """It runs where it says it runs: the README's commands, CI, the supported Pythons, the
-Gradescope bundle's set-up. (.ci/pythons.py runs the quick suite on the lowest and newest
+Gradescope bundle's set-up (instructor-side: left out of the student release, which has
+neither CI nor this README). (.ci/pythons.py runs the quick suite on the lowest and newest
 Python found, and the bundle's setup.sh and run_autograder on a fake root.)"""
 import ast
 import re
@@ -15,8 +16,6 @@ from conftest import ROOT
 
 README = ROOT / "README.md"
 CI = ROOT / ".ci" / "run"
-in_release = pytest.mark.skipif((ROOT / ".aerial_mobility_release").exists(),
-                                reason="a student release: no CI, its README is the student one")
 
 
 def readme_commands():
@@ -26,7 +25,6 @@ def readme_commands():
     return re.findall(r"```bash\n(.*?)\n```", section, re.S)
 
 
-@in_release
 def test_the_two_commands_make_and_use_a_venv():
     commands = readme_commands()
     assert len(commands) == 2, commands
@@ -36,7 +34,6 @@ def test_the_two_commands_make_and_use_a_venv():
     assert commands[1].endswith('pip install -e ".[test]" && pytest')
 
 
-@in_release
 def test_ci_runs_exactly_the_readme_test_command():
     text = CI.read_text(encoding="utf-8")
     test_command = readme_commands()[1]
@@ -126,3 +123,13 @@ def test_modules_newer_than_the_lowest_python_are_imported_only_with_a_fallback(
 
 def test_this_python_is_supported():
     assert sys.version_info[:2] >= gradescope.minimum_python(ROOT)
+
+
+def test_the_readme_states_the_floors_pyproject_declares():
+    text = " ".join(README.read_text(encoding="utf-8").split())
+    project = gradescope.read_project(ROOT)
+    lowest = "%d.%d" % gradescope.minimum_python(ROOT)
+    assert f"Needs Python {lowest} or newer" in text
+    for requirement in project["dependencies"]:
+        name, floor = requirement.split(">=")
+        assert f"{name} >= {floor}" in text, requirement
