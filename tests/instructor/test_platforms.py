@@ -133,3 +133,23 @@ def test_the_readme_states_the_floors_pyproject_declares():
     for requirement in project["dependencies"]:
         name, floor = requirement.split(">=")
         assert f"{name} >= {floor}" in text, requirement
+
+
+def test_a_deprecation_in_own_code_fails_the_suite_and_a_third_party_one_does_not(tmp_path):
+    """pyproject.toml's filterwarnings, tried on a scratch test file."""
+    (tmp_path / "test_warnings.py").write_text(
+        "import warnings\n"
+        "def warn_from(module):\n"
+        "    exec('import warnings; warnings.warn(\"old\", DeprecationWarning)',"
+        " {'__name__': module})\n"
+        "def test_own():\n    warn_from('aerial_mobility.course.plotting')\n"
+        "def test_own_test():\n    warnings.warn('old', DeprecationWarning)\n"
+        "def test_third_party():\n    warn_from('numpy.linalg')\n")
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-c", str(ROOT / "pyproject.toml"),
+                           "--rootdir", str(tmp_path), "-p", "no:cacheprovider", "-q", "-rA",
+                           str(tmp_path / "test_warnings.py")],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    outcomes = {name: outcome for outcome, name in
+                re.findall(r"^(PASSED|FAILED) \S+::(\w+)", proc.stdout, re.M)}
+    assert outcomes == {"test_own": "FAILED", "test_own_test": "FAILED",
+                        "test_third_party": "PASSED"}, proc.stdout
