@@ -31,12 +31,21 @@ import zipfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-#: The quick suite: model printouts, both vehicles, metrics, trajectories, the release and
-#: the Gradescope bundle (pytest's own run of it, with the venv's Python).
+#: The quick suite: model printouts, both vehicles, metrics, trajectories, the release, the
+#: platform checks. The release's two slow tests (the student release's whole suite, and
+#: its grading) are left out: the stage grades the release and the solution itself, with
+#: the bundle on the lowest Python.
 QUICK = ["tests/test_reference_printout.py", "tests/test_quadrotor_2d.py",
          "tests/test_quadrotor.py", "tests/test_metrics.py", "tests/test_trajectories.py",
          "tests/test_math_utils.py", "tests/instructor/test_release.py",
-         "tests/instructor/test_grade.py::test_the_gradescope_bundle_grades_a_round_trip_submission"]
+         "tests/instructor/test_platforms.py",
+         "--deselect", "tests/instructor/test_release.py::"
+         "test_in_the_release_infrastructure_passes_and_exactly_the_problem_tests_fail",
+         "--deselect", "tests/instructor/test_release.py::"
+         "test_grade_command_on_the_release_prints_the_table_reasons_and_json"]
+#: On the newest Python also pytest's own Gradescope round trip (run_autograder with it).
+QUICK_NEWEST = QUICK + [
+    "tests/instructor/test_grade.py::test_the_gradescope_bundle_grades_a_round_trip_submission"]
 INSTALL_TIMEOUT = 900          # s, one venv's pip install (a cold cache downloads ~150 MB)
 SUITE_TIMEOUT = 900            # s, one quick suite or one graded submission
 
@@ -159,7 +168,10 @@ def make_venv(stage, job, base, constraints=None):
     copy_project(work / "src")
     log = stage / f"{job}.log"
     status, _ = log_run([base, "-m", "venv", work / "venv"], log, 120)
-    args = [work / "venv" / "bin" / "python", "-m", "pip", "install", "-e", ".[test]"]
+    # --no-compile: the byte-code of numpy, scipy, matplotlib (~20 s of CPU) would compete
+    # with the main suite; Python compiles what the quick suite imports
+    args = [work / "venv" / "bin" / "python", "-m", "pip", "install", "--no-compile",
+            "-e", ".[test]"]
     if constraints:
         (stage / "floors.txt").write_text(constraints)
         args += ["-c", stage / "floors.txt"]
@@ -268,9 +280,10 @@ def check(stage):
             env = dict(os.environ, MPLBACKEND="Agg")
             env.pop("DISPLAY", None)
             out = open(stage / f"{job}.quick.log", "w")
+            tests = QUICK_NEWEST if job == "newest" else QUICK
             suites[job] = (subprocess.Popen(
                 [work / "venv" / "bin" / "python", "-m", "pytest", "-q", "-p", "no:cacheprovider",
-                 *QUICK], cwd=work / "src", env=env, stdout=out, stderr=subprocess.STDOUT,
+                 *tests], cwd=work / "src", env=env, stdout=out, stderr=subprocess.STDOUT,
                 stdin=subprocess.DEVNULL), out, time.monotonic())
     for job, (proc, out, start) in suites.items():
         try:
