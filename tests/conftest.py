@@ -69,6 +69,11 @@ STUB = re.compile(r"Problem ([AB]-\d)(?: \(([^)]+)\))?: complete ([\w.]+)(?: \((
 CHANNEL_ENV = "AM_GRADE_FD"
 #: Set by the grader (--test-time-limit): at most this many seconds per graded test.
 LIMIT_ENV = "AM_GRADE_TEST_LIMIT"
+#: Set by ``python -m aerial_mobility.check``: results on the channel, but a student's run
+#: (problems not started are skipped, failures carry their whole message).
+CHECK_ENV = "AM_CHECK"
+#: The stubs of each problem in the student release (tests/data/stubs.json).
+STUBS_FILE = ROOT / "tests" / "data" / "stubs.json"
 
 
 class TestTimeLimit(BaseException):
@@ -102,6 +107,9 @@ def pytest_configure(config):
             "markers", f"{name}(weight, timeout=None): a test of Problem {name[0]}-{name[1]} "
                        "worth `weight` points")
     fd = os.environ.pop(CHANNEL_ENV, None)        # not passed on to the scripts tests run
+    checking = os.environ.pop(CHECK_ENV, None) == "1"
+    config.stash[_GRADING] = (fd is not None or bool(os.environ.get("AM_GRADING"))) and not checking
+    config.stash[_CHECKING] = checking
     if fd is not None:
         channel = os.fdopen(int(fd), "w", buffering=1)
         os.set_inheritable(channel.fileno(), False)
@@ -109,6 +117,9 @@ def pytest_configure(config):
 
 
 _CHANNEL = pytest.StashKey[object]()
+_GRADING = pytest.StashKey[bool]()
+_CHECKING = pytest.StashKey[bool]()
+_NOT_STARTED = pytest.StashKey[dict]()
 
 
 def _send(config, **record):
@@ -127,10 +138,41 @@ def _unfinished_problems():
     return found
 
 
+def not_started_problems():
+    """``{problem: 'complete F in FILE, ...'}`` for each problem whose every stub still
+    raises (read from the student's sources; a student's run only, never a grade)."""
+    import json
+    try:
+        stubs = json.loads(STUBS_FILE.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    texts, found = {}, {}
+    for problem, entries in stubs.items():
+        for entry in entries:
+            if entry["file"] not in texts:
+                try:
+                    texts[entry["file"]] = (ROOT / entry["file"]).read_text(encoding="utf-8")
+                except OSError:
+                    texts[entry["file"]] = ""
+        if entries and all(f"raise NotImplementedError({e['placeholder']!r})" in texts[e["file"]]
+                           or f'raise NotImplementedError("{e["placeholder"]}")' in texts[e["file"]]
+                           for e in entries):
+            found[problem] = ", ".join(f"{e['function']} in {e['file']}" for e in entries)
+    return found
+
+
 def pytest_collection_modifyitems(config, items):
     unfinished = None
+    not_started = {} if config.stash.get(_GRADING, False) else not_started_problems()
+    config.stash[_NOT_STARTED] = {}
     for item in items:
-        problem_of(item)                           # a graded test without weight: usage error
+        info = problem_of(item)                    # a graded test without weight: usage error
+        if info and f"{info[0][0]}-{info[0][1]}" in not_started:
+            problem = f"{info[0][0]}-{info[0][1]}"
+            config.stash[_NOT_STARTED].setdefault(problem, [not_started[problem], 0])[1] += 1
+            item.add_marker(pytest.mark.skip(
+                reason=f"Problem {problem} not started (complete {not_started[problem]})"))
+            continue
         uses = item.get_closest_marker("uses")     # an ungraded test that needs these problems
         if uses is not None:
             unfinished = _unfinished_problems() if unfinished is None else unfinished
@@ -208,8 +250,28 @@ def pytest_runtest_makereport(item, call):
                     report.longrepr = reason
     if info and (report.when == "call" or (report.when == "setup" and not report.passed)
                  or (report.when == "teardown" and report.failed)):
-        _send(item.config, nodeid=item.nodeid, when=report.when, outcome=report.outcome,
-              reason="" if report.passed else _first_line(report))
+        record = dict(nodeid=item.nodeid, when=report.when, outcome=report.outcome,
+                      reason="" if report.passed else _first_line(report))
+        if item.config.stash.get(_CHECKING, False) and report.failed:
+            record["message"] = _message(report)
+        _send(item.config, **record)
+
+
+def _message(report):
+    """The failure's message for ``check``: the first paragraph of the reason, or the
+    assertion's 'E' lines (at most 1000 characters)."""
+    text = str(report.longrepr) if report.longrepr is not None else ""
+    lines = [l[1:].strip() for l in text.splitlines() if l.startswith("E ")]
+    if not lines:
+        lines = text.strip().split("\n\n")[0].splitlines()
+    return " ".join(l.strip() for l in lines if l.strip())[:1000]
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    """One line per problem not started (its tests are skipped, not failed)."""
+    for problem, (functions, count) in sorted(config.stash.get(_NOT_STARTED, {}).items()):
+        terminalreporter.write_line(f"Problem {problem}: not started, its {count} tests skipped "
+                                    f"(complete {functions})")
 
 
 def pytest_sessionfinish(session):

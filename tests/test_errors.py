@@ -164,7 +164,7 @@ rotor_forces = st.lists(st.floats(-0.5, 0.5, allow_nan=False), min_size=4, max_s
 
 @settings(max_examples=60, deadline=None, derandomize=True)
 @given(st.lists(rotor_forces, min_size=1, max_size=40), st.integers(0, 2**32 - 1))
-@pytest.mark.B1(weight=1.5)
+@pytest.mark.B1(weight=0.5)
 def test_random_rotor_inputs_keep_the_quaternion_unit_and_u_clipped(inputs, seed):
     robot = Quadrotor(seed=seed)
     for u in inputs:
@@ -178,7 +178,7 @@ def test_random_rotor_inputs_keep_the_quaternion_unit_and_u_clipped(inputs, seed
 
 @settings(max_examples=60, deadline=None, derandomize=True)
 @given(st.lists(st.floats(-1.0, 1.0, allow_nan=False), min_size=2, max_size=2))
-@pytest.mark.A1(weight=0.5)
+@pytest.mark.uses("A1")
 def test_planar_dynamics_stores_the_clipped_u(u):
     robot = Quadrotor_2D(seed=0)
     robot.dynamics(np.array(u))

@@ -1,10 +1,20 @@
-"""The planar vehicle: model, hover, actuation, LQR gain, attribute checks."""
+"""The planar vehicle: the model (A-1), cascaded control (A-2) and LQR (A-3).
+
+Each problem's functions are compared with values tabulated from the instructor's
+solution (``tests/data/a1.npz`` ...: inputs and outputs, no formulas), so that a test of
+A-2 never runs your A-1 model: a controller is checked along a reference closed loop by
+*teacher forcing* (the vehicle is put in the state the reference went through, and the
+controller must answer the reference's command). Noise is checked by its statistics.
+"""
 import numpy as np
 import pytest
 import scipy.linalg
 
 from aerial_mobility import Quadrotor_2D
 from aerial_mobility.quadrotor_2d import lqr_hover_model
+from feedback import check_call, check_sequence, describe, fail, noise_statistics, table
+
+GAIN_NAMES = ("K_P", "K_D", "K_Ptau", "K_Dtau")
 
 
 def quiet(robot):
@@ -12,6 +22,246 @@ def quiet(robot):
     return robot
 
 
+def put(robot, x):
+    """Put the vehicle in the tabulated state x = [p, v, theta, omega]."""
+    robot.p, robot.v = np.array(x[0:2]), np.array(x[2:4])
+    robot.theta, robot.omega = float(x[4]), float(x[5])
+
+
+def state(x):
+    return dict(p=x[0:2], v=x[2:4], theta=x[4], omega=x[5])
+
+
+def set_gains(robot, gains):
+    for name, value in zip(GAIN_NAMES, gains):
+        setattr(robot, name, float(value))
+
+
+def after_step(robot, want_x, want_u):
+    return [("u (clipped, stored)", robot.u, want_u), ("p", robot.p, want_x[0:2]),
+            ("v", robot.v, want_x[2:4]), ("theta", robot.theta, want_x[4]),
+            ("omega", robot.omega, want_x[5])]
+
+
+# ------------------------------------------------------------------ A-1
+@pytest.mark.A1(weight=0.75)
+def test_a1_one_step_from_tabulated_states():
+    """Noise off: one step from 40 states (hover among them), rotor forces in and out of
+    [umin, umax]."""
+    data = table("A-1")
+    for k, (x, u) in enumerate(zip(data["step_x"], data["step_u"])):
+        robot = quiet(Quadrotor_2D())
+        put(robot, x)
+        robot.dynamics(u.copy() if k % 2 else [float(u[0]), float(u[1])])
+        check_call("Quadrotor_2D.dynamics", dict(**state(x), u=u, noise="off"),
+                   after_step(robot, data["step_after"][k], data["step_applied"][k]),
+                   where=f" (tabulated state {k})")
+
+
+@pytest.mark.A1(weight=1.25)
+def test_a1_noise_enters_the_velocities_with_the_assignments_statistics():
+    """Noise on (sigma_t = 0.4, sigma_r = 0.15 here, seeded): 1200 single steps from 8
+    tabulated states. p and theta must be the noise-free values; v and omega the
+    noise-free values plus independent normal noise of standard deviation dt sigma."""
+    data = table("A-1")
+    per_state, states = 150, 8
+    robot = Quadrotor_2D(seed=2024)
+    robot.sigma_t, robot.sigma_r = 0.4, 0.15
+    residuals, origin, first = [], [], []
+    for i in range(states):
+        x, u, want, want_u = (data["step_x"][i], data["step_u"][i], data["step_after"][i],
+                              data["step_applied"][i])
+        for n in range(per_state):
+            put(robot, x)
+            robot.dynamics(u.copy())
+            p, v, theta, omega = robot.p, robot.v, robot.theta, robot.omega
+            if n == 0:
+                check_call("Quadrotor_2D.dynamics", dict(**state(x), u=u, noise="on"),
+                           [("u (clipped, stored)", robot.u, want_u), ("p (no noise on p)", p, want[0:2]),
+                            ("theta (no noise on theta)", theta, want[4])],
+                           where=f" (tabulated state {i})")
+            residuals.append(np.r_[np.asarray(v) - want[2:4], omega - want[5]])
+            origin.append(i)
+            if i == 0 and n < 5:
+                first.append(np.r_[v, omega])
+    at, why = noise_statistics(np.array(residuals), np.array(origin),
+                               ("v[0]", "v[1]", "omega"), (0.01 * 0.4, 0.01 * 0.4, 0.01 * 0.15))
+    if why:
+        where = (f" at tabulated state {at} ({describe(**state(data['step_x'][at]), u=data['step_u'][at])})"
+                 if at is not None else "")
+        fail(f"Quadrotor_2D.dynamics with noise on (seed 2024, sigma_t = 0.4, sigma_r = 0.15){where}: "
+             f"{why}. Expected: v += dt v' + dt sigma_t n, omega += dt omega' + dt sigma_r n, "
+             "n standard normal draws from self.rng.")
+    # the vehicle's own generator: the same seed gives the same draws, reset(seed) restarts
+    for twin, how in ((Quadrotor_2D(seed=2024), "Quadrotor_2D(seed=2024)"), (robot, "reset(seed=2024)")):
+        if twin is robot:
+            robot.reset(seed=2024)
+        twin.sigma_t, twin.sigma_r = 0.4, 0.15
+        for n in range(5):
+            put(twin, data["step_x"][0])
+            twin.dynamics(data["step_u"][0].copy())
+            if not np.array_equal(np.r_[twin.v, twin.omega], first[n]):
+                fail(f"Quadrotor_2D.dynamics: after {how}, step {n} from hover draws other noise "
+                     f"than the first vehicle with that seed (v, omega = {np.r_[twin.v, twin.omega]}, "
+                     f"first vehicle {first[n]}): draw the noise from self.rng.")
+
+
+@pytest.mark.A1(weight=0.5)
+def test_a1_replays_the_inputs_of_a_reference_run():
+    """Noise off: the commands of a reference closed loop applied open loop, 200 steps from
+    rest, then reset() and 150 steps from a tilted start; every state after each step."""
+    data = table("A-1")
+    robot = quiet(Quadrotor_2D())
+    lengths = data["replay_lengths"].astype(int)
+    for run, start in enumerate(data["replay_starts"]):
+        robot.reset()
+        put(robot, start)
+        offset = int(lengths[:run].sum())
+
+        def steps(offset=offset, n=int(lengths[run])):
+            for k in range(n):
+                u, want = data["replay_u"][offset + k], data["replay_after"][offset + k]
+                robot.dynamics(u.copy())
+                yield (k * 0.01, dict(u=u), after_step(robot, want[0:6], want[6:8]))
+        check_sequence("Quadrotor_2D.dynamics", f"(run {run + 1}: from {describe(**state(start))}, "
+                       "noise off, inputs replayed)", steps())
+
+
+# ------------------------------------------------------------------ A-2
+def demands(d):
+    return dict(p_d=d[0:2], v_d=d[2:4], a_d=d[4:6], omega_d=d[6], tau_d=d[7])
+
+
+def command(robot, d):
+    if d[6] == 0 and d[7] == 0:               # the defaults omega_d = tau_d = 0
+        return robot.cascaded_control(d[0:2].copy(), d[2:4].copy(), d[4:6].copy())
+    return robot.cascaded_control(d[0:2].copy(), d[2:4].copy(), d[4:6].copy(), float(d[6]),
+                                  float(d[7]))
+
+
+@pytest.mark.A2(weight=1.5)
+def test_a2_cascaded_control_at_tabulated_states():
+    """60 states, gains in the hint ranges, demands with f_d,y < 0 and with A-5's
+    feed-forward omega_d, tau_d."""
+    data = table("A-2")
+    for k in range(len(data["x"])):
+        robot = Quadrotor_2D()
+        put(robot, data["x"][k])
+        set_gains(robot, data["gains"][k])
+        u = command(robot, data["demands"][k])
+        check_call("Quadrotor_2D.cascaded_control",
+                   dict(**state(data["x"][k]), **dict(zip(GAIN_NAMES, data["gains"][k])),
+                        **demands(data["demands"][k])),
+                   [("u", u, data["u"][k])], where=f" (tabulated case {k})")
+
+
+@pytest.mark.A2(weight=0.5)
+@pytest.mark.parametrize("run", ["setpoint", "figure8", "poly_feedforward"])
+def test_a2_cascaded_control_along_a_reference_closed_loop(run):
+    """Teacher forcing: the states of a reference run (setpoint [1, 1]; the figure-8 with
+    v_d, a_d; A-5's polynomial with omega_d, tau_d), noise off."""
+    data = table("A-2")
+    gains = data[f"loop_{run}_gains"]
+    robot = Quadrotor_2D()
+    set_gains(robot, gains)
+
+    def steps():
+        for k, (x, d, want) in enumerate(zip(data[f"loop_{run}_x"], data[f"loop_{run}_demands"],
+                                             data[f"loop_{run}_u"])):
+            put(robot, x)
+            yield (k * 0.01, dict(**state(x), **demands(d)), [("u", command(robot, d), want)])
+    check_sequence("Quadrotor_2D.cascaded_control",
+                   f"{run} run ({describe(**dict(zip(GAIN_NAMES, gains)))})", steps(),
+                   rtol=1e-7, atol=1e-10)
+
+
+# ------------------------------------------------------------------ A-3
+def numerical_hover_model(g=9.81, h=1e-6):
+    """(A, B) of the hover linearisation, by central differences of the planar equations
+    (SPEC section 1) written out here: independent of lqr_hover_model and of the A-1
+    dynamics, so that this A-3 test checks A-3 alone. Inputs are [T/m - g, tau/J]."""
+    def xdot(x, U):
+        _, _, vx, vy, theta, omega = x
+        thrust = U[0] + g                                   # T/m
+        return np.array([vx, vy, -thrust * np.sin(theta), thrust * np.cos(theta) - g,
+                         omega, U[1]])
+    x0, U0 = np.zeros(6), np.zeros(2)
+    jacobian_x = [(xdot(x0 + h * e, U0) - xdot(x0 - h * e, U0)) / (2 * h) for e in np.eye(6)]
+    jacobian_u = [(xdot(x0, U0 + h * e) - xdot(x0, U0 - h * e)) / (2 * h) for e in np.eye(2)]
+    return np.column_stack(jacobian_x), np.column_stack(jacobian_u)
+
+
+@pytest.mark.A3(weight=0.5)
+def test_lqr_gain_equals_an_independent_riccati_solution():
+    r = Quadrotor_2D()
+    Q, R = np.diag([3.0, 5.0, 1.0, 2.0, 0.5, 0.2]), np.diag([0.7, 0.01])
+    r.set_lqr_weights(Q, R)
+    A, B = numerical_hover_model()
+    A_got, B_got = lqr_hover_model(9.81)
+    check_call("lqr_hover_model", dict(g=9.81), [("A", A_got, A), ("B", B_got, B)],
+               atol=1e-6)
+    P = scipy.linalg.solve_continuous_are(A, B, Q, R)
+    check_call("Quadrotor_2D.K_lqr (from lqr_hover_model)", dict(Q=np.diag(Q), R=np.diag(R)),
+               [("K_lqr", r.K_lqr, np.linalg.solve(R, B.T @ P))], rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.A3(weight=0.75)
+def test_a3_lqr_gain_for_tabulated_weights():
+    data = table("A-3")
+    for i, (Q, R) in enumerate(zip(data["Q"], data["R"])):
+        r = Quadrotor_2D()
+        r.set_lqr_weights(np.diag(Q), np.diag(R))
+        check_call("Quadrotor_2D.K_lqr (control.lqr on lqr_hover_model(g))",
+                   dict(Q_diag=Q, R_diag=R), [("K_lqr", r.K_lqr, data["K"][i])],
+                   rtol=1e-6, atol=1e-8)
+
+
+@pytest.mark.A3(weight=0.75)
+def test_a3_linear_control_at_tabulated_states():
+    data = table("A-3")
+    for k in range(len(data["x"])):
+        r = Quadrotor_2D()
+        Q, R = data["Q"][k // 5], data["R"][k // 5]
+        r.set_lqr_weights(np.diag(Q), np.diag(R))
+        put(r, data["x"][k])
+        u = r.linear_control(data["p_d"][k].copy())
+        check_call("Quadrotor_2D.linear_control",
+                   dict(**state(data["x"][k]), p_d=data["p_d"][k], Q_diag=Q, R_diag=R),
+                   [("u", u, data["u"][k])], rtol=1e-6, atol=1e-9, where=f" (tabulated case {k})")
+
+
+@pytest.mark.A3(weight=0.75)
+def test_a3_linear_control_along_a_reference_closed_loop():
+    """Teacher forcing along a reference LQR run: setpoint [1, 1] from rest, then [-1, 0.5]
+    from theta = pi/4 (noise off)."""
+    data = table("A-3")
+    r = Quadrotor_2D()
+    r.set_lqr_weights(np.diag(data["loop_Q"]), np.diag(data["loop_R"]))
+
+    def steps():
+        for k, (x, p_d, want) in enumerate(zip(data["loop_x"], data["loop_p_d"], data["loop_u"])):
+            put(r, x)
+            yield ((k % 200) * 0.01, dict(**state(x), p_d=p_d),
+                   [("u", r.linear_control(p_d.copy()), want)])
+    check_sequence("Quadrotor_2D.linear_control",
+                   f"LQR run (Q = diag{tuple(data['loop_Q'])}, R = diag{tuple(data['loop_R'])})",
+                   steps(), rtol=1e-6, atol=1e-9)
+
+
+@pytest.mark.A3(weight=0.25)
+def test_weights_without_a_stabilising_gain_are_refused_when_set():
+    r = Quadrotor_2D()
+    K = r.K_lqr.copy()
+    with pytest.raises(ValueError, match="no stabilising LQR gain"):
+        r.Q_lqr = np.diag([0.0, 1, 1, 1, 1, 1])         # x itself unseen
+    np.testing.assert_array_equal(r.Q_lqr, np.diag(Quadrotor_2D.DEFAULT_Q))   # unchanged
+    np.testing.assert_array_equal(r.K_lqr, K)
+    r.Q_lqr = np.diag([10.0, 10, 0, 0, 0, 0])           # semidefinite but detectable: fine
+    A, B = lqr_hover_model(9.81)
+    assert np.all(np.linalg.eigvals(np.asarray(A) - np.asarray(B) @ r.K_lqr).real < 0)
+
+
+# --------------------------------------------- not graded: the vehicle and its tools
 def test_parameters_are_the_assignments():
     r = Quadrotor_2D()
     assert (r.m, r.J, r.arm, r.g, r.dt) == (0.027, 8.571710e-5, 0.0325, 9.81, 0.01)
@@ -30,20 +280,10 @@ def test_B_and_its_inverse_are_consistent():
     assert T == pytest.approx(0.3) and tau == pytest.approx(0.0325 * 0.1)
 
 
-@pytest.mark.A1(weight=0.5)
-def test_hover_with_noise_off_stays_at_hover():
-    r = quiet(Quadrotor_2D())
-    for _ in range(500):
-        r.dynamics(r.u)
-    np.testing.assert_allclose(r.p, 0, atol=1e-12)
-    np.testing.assert_allclose(r.v, 0, atol=1e-12)
-    assert abs(r.theta) < 1e-12 and abs(r.omega) < 1e-12
-
-
+@pytest.mark.uses("A1", "A2", "A3")
 @pytest.mark.parametrize("controller", [
-    pytest.param(lambda r: r.cascaded_control(np.zeros(2), np.zeros(2), np.zeros(2)),
-                 marks=pytest.mark.A2(weight=1.5), id="cascaded"),
-    pytest.param(lambda r: r.linear_control(np.zeros(2)), marks=pytest.mark.A3(weight=0.5), id="lqr")])
+    pytest.param(lambda r: r.cascaded_control(np.zeros(2), np.zeros(2), np.zeros(2)), id="cascaded"),
+    pytest.param(lambda r: r.linear_control(np.zeros(2)), id="lqr")])
 def test_hover_controllers_keep_hover(controller):
     r = quiet(Quadrotor_2D())
     for _ in range(200):
@@ -52,60 +292,10 @@ def test_hover_controllers_keep_hover(controller):
     np.testing.assert_allclose(r.u, [r.m * r.g / 2] * 2, rtol=1e-12)
 
 
-@pytest.mark.A1(weight=0.5)
-def test_dynamics_clips_and_stores_u():
-    r = quiet(Quadrotor_2D())
-    r.dynamics([-1.0, 10.0])
-    np.testing.assert_array_equal(r.u, [0.0, r.umax])
-
-
-@pytest.mark.A1(weight=0.5)
-def test_same_seed_same_noise_and_reset():
-    a, b = Quadrotor_2D(seed=7), Quadrotor_2D(seed=7)
-    for _ in range(50):
-        a.dynamics(a.u)
-        b.dynamics(b.u)
-    np.testing.assert_array_equal(a.p, b.p)
-    assert a.p[1] != 0.0                                 # noise is on by default
-    a.reset(seed=7)
-    assert a.step == 0 and np.all(a.p == 0)
-    a.dynamics(a.u)
-    c = Quadrotor_2D(seed=7)
-    c.dynamics(c.u)
-    np.testing.assert_array_equal(a.v, c.v)
-
-
-def numerical_hover_model(g=9.81, h=1e-6):
-    """(A, B) of the hover linearisation, by central differences of the planar equations
-    (SPEC section 1) written out here: independent of lqr_hover_model and of the A-1
-    dynamics, so that this A-3 test checks A-3 alone. Inputs are [T/m - g, tau/J]."""
-    def xdot(x, U):
-        _, _, vx, vy, theta, omega = x
-        thrust = U[0] + g                                   # T/m
-        return np.array([vx, vy, -thrust * np.sin(theta), thrust * np.cos(theta) - g,
-                         omega, U[1]])
-    x0, U0 = np.zeros(6), np.zeros(2)
-    jacobian_x = [(xdot(x0 + h * e, U0) - xdot(x0 - h * e, U0)) / (2 * h) for e in np.eye(6)]
-    jacobian_u = [(xdot(x0, U0 + h * e) - xdot(x0, U0 - h * e)) / (2 * h) for e in np.eye(2)]
-    return np.column_stack(jacobian_x), np.column_stack(jacobian_u)
-
-
-@pytest.mark.A3(weight=1)
-def test_lqr_gain_equals_an_independent_riccati_solution():
-    r = Quadrotor_2D()
-    r.Q_lqr = np.diag([3.0, 5.0, 1.0, 2.0, 0.5, 0.2])
-    r.R_lqr = np.diag([0.7, 0.01])
-    A, B = numerical_hover_model()
-    P = scipy.linalg.solve_continuous_are(A, B, r.Q_lqr, r.R_lqr)
-    K = np.linalg.solve(r.R_lqr, B.T @ P)
-    np.testing.assert_allclose(r.K_lqr, K, rtol=1e-6, atol=1e-6)
-    np.testing.assert_allclose(lqr_hover_model(9.81)[0], A, atol=1e-6)
-    np.testing.assert_allclose(lqr_hover_model(9.81)[1], B, atol=1e-6)
-
-
-@pytest.mark.A3(weight=0.5)
+@pytest.mark.uses("A3")
 def test_lqr_gain_is_computed_once_per_weights(monkeypatch):
-    """No Riccati solve per step (control.lqr or scipy's solver): only when Q, R change."""
+    """The hint of A-3: no Riccati solve per step (control.lqr or scipy's solver), only when
+    Q, R change. Not graded (a slow controller is not a wrong one), but worth fixing."""
     import control
     calls, depth = [], [0]
 
@@ -150,16 +340,3 @@ def test_bad_attributes_raise_value_error_with_the_reason(name, value, reason):
     r = Quadrotor_2D()
     with pytest.raises(ValueError, match=reason):
         setattr(r, name, value)
-
-
-@pytest.mark.A3(weight=0.5)
-def test_weights_without_a_stabilising_gain_are_refused_when_set():
-    r = Quadrotor_2D()
-    K = r.K_lqr.copy()
-    with pytest.raises(ValueError, match="no stabilising LQR gain"):
-        r.Q_lqr = np.diag([0.0, 1, 1, 1, 1, 1])         # x itself unseen
-    np.testing.assert_array_equal(r.Q_lqr, np.diag(Quadrotor_2D.DEFAULT_Q))   # unchanged
-    np.testing.assert_array_equal(r.K_lqr, K)
-    r.Q_lqr = np.diag([10.0, 10, 0, 0, 0, 0])           # semidefinite but detectable: fine
-    assert np.all(np.linalg.eigvals(lqr_hover_model(r.g)[0]
-                                    - lqr_hover_model(r.g)[1] @ r.K_lqr).real < 0)

@@ -47,8 +47,8 @@ def parse(text):
 
 
 @pytest.mark.parametrize("script, reference", [
-    pytest.param("2d.py", REFERENCE_2D, marks=pytest.mark.A1(weight=0.5), id="2d"),
-    pytest.param("quadrotor.py", REFERENCE_3D, marks=pytest.mark.B1(weight=1.5), id="3d")])
+    pytest.param("2d.py", REFERENCE_2D, marks=pytest.mark.A1(weight=0.25), id="2d"),
+    pytest.param("quadrotor.py", REFERENCE_3D, marks=pytest.mark.B1(weight=0.5), id="3d")])
 def test_question_1_prints_the_reference(run, script, reference):
     proc = run(script, "1")
     assert proc.returncode == 0, proc.stderr
@@ -63,7 +63,7 @@ def test_question_1_prints_the_reference(run, script, reference):
     assert separators == ["*" * 24] * 3
 
 
-@pytest.mark.A1(weight=0.5)
+@pytest.mark.A1(weight=0.25)
 def test_printout_from_the_api_matches_to_full_precision():
     """The same state from the Python API, compared with the sheet's full-precision values."""
     from aerial_mobility import Quadrotor_2D

@@ -4,9 +4,9 @@ import math
 import numpy as np
 import pytest
 
-from aerial_mobility.course import experiments as ex
 from aerial_mobility.trajectories import (Figure8, NaiveLine, RestToRest, Setpoint, Spiral,
                                           flatness_2d)
+from feedback import check_call, table
 
 
 @pytest.mark.parametrize("T", [2.0, 2 * math.pi])
@@ -28,7 +28,7 @@ def _finite_difference(f, t, h=1e-5):
 
 
 @pytest.mark.parametrize("make", [   # built in the test: a stub must not break collection
-    pytest.param(Figure8, marks=pytest.mark.A4(weight=1), id="figure8"),
+    pytest.param(Figure8, marks=pytest.mark.A4(weight=0.75), id="figure8"),
     pytest.param(Spiral, marks=pytest.mark.B2(weight=0.5), id="spiral"),
     pytest.param(lambda: RestToRest(2.0), marks=pytest.mark.A5(weight=0.25), id="poly2"),
     pytest.param(lambda: RestToRest(2 * math.pi), marks=pytest.mark.A5(weight=0.25), id="poly2pi")])
@@ -42,19 +42,22 @@ def test_each_derivative_is_the_derivative_of_the_one_before(make):
                                    err_msg=f"d{lower}/dt")
 
 
-@pytest.mark.A4(weight=1)
-def test_figure8_positions():
-    ref = Figure8().update(np.array([0.0, math.pi / 2]))
-    np.testing.assert_allclose(ref.p, [[0.0, 0.5 * math.cos(math.pi / 2)],
-                                       [1.0, 0.5 * math.cos(3 * math.pi / 2)]], atol=1e-15)
-    np.testing.assert_allclose(ref.v[0], [1.0, -1.0], atol=1e-15)
+@pytest.mark.A4(weight=1.5)
+def test_figure8_matches_the_tabulated_values():
+    """p, v, a, jerk and snap at 40 times (t = 0 and pi/2 among them), as an array of times."""
+    data = table("A-4")
+    ref = Figure8().update(data["t"].copy())
+    check_call("Figure8().update", dict(t=data["t"]),
+               [(name, getattr(ref, name), data[name]) for name in "pvajs"])
 
 
-@pytest.mark.B2(weight=0.5)
-def test_spiral_positions():
-    ref = Spiral().update(math.pi / 4)
-    np.testing.assert_allclose(ref.p, [1.0, -1.0, math.pi / 8], atol=1e-15)
-    np.testing.assert_allclose(ref.v, [0.0, -2.0, 0.5], atol=1e-15)
+@pytest.mark.A4(weight=0.75)
+def test_figure8_at_one_time():
+    data = table("A-4")
+    for k in (0, 1, 7):
+        ref = Figure8().update(float(data["t"][k]))
+        check_call("Figure8().update (scalar t)", dict(t=data["t"][k]),
+                   [(name, getattr(ref, name), data[name][k]) for name in "pvajs"])
 
 
 def test_setpoint_and_naive_references():
@@ -65,7 +68,23 @@ def test_setpoint_and_naive_references():
     assert ref.p.shape == (3, 2) and np.all(ref.v == 0)
 
 
-@pytest.mark.A5(weight=0.5)
+@pytest.mark.A5(weight=1.0)
+def test_flatness_matches_the_tabulated_values():
+    """40 accelerations (a quarter with the thrust pointing down), jerks and snaps."""
+    data = table("A-5")
+    a, j, s = data["a"], data["j"], data["s"]
+    theta, omega_d, tau_d = flatness_2d(a.copy(), j.copy(), s.copy(), 9.81)
+    check_call("flatness_2d", dict(a=a, j=j, s=s, g=9.81),
+               [("theta", theta, data["theta"]), ("omega_d", omega_d, data["omega_d"]),
+                ("tau_d", tau_d, data["tau_d"])])
+    for k in (0, 3):
+        got = flatness_2d(a[k].copy(), j[k].copy(), s[k].copy(), 9.81)
+        check_call("flatness_2d (one sample)", dict(a=a[k], j=j[k], s=s[k], g=9.81),
+                   [(name, value, data[name][k]) for name, value in
+                    zip(("theta", "omega_d", "tau_d"), got)])
+
+
+@pytest.mark.A5(weight=0.25)
 def test_flatness_at_hover_and_in_a_steady_turn():
     theta, omega_d, tau_d = flatness_2d(np.zeros(2), np.zeros(2), np.zeros(2), 9.81)
     assert theta == 0 and omega_d == 0 and tau_d == 0
@@ -74,7 +93,7 @@ def test_flatness_at_hover_and_in_a_steady_turn():
     assert theta == pytest.approx(-math.pi / 4)
 
 
-@pytest.mark.A5(weight=0.5)
+@pytest.mark.A5(weight=0.25)
 def test_flatness_is_consistent_with_the_angle_it_implies():
     """omega_d and tau_d are the first and second derivative of the flat theta(t)."""
     traj, g = RestToRest(2.0), 9.81
@@ -86,9 +105,11 @@ def test_flatness_is_consistent_with_the_angle_it_implies():
     np.testing.assert_allclose(_finite_difference(omega_of, t), tau_d, atol=1e-4)
 
 
-@pytest.mark.A5(weight=0.25)
+@pytest.mark.uses("A1", "A2", "A5")
 def test_flatness_feedforward_halves_the_rmse_of_the_two_second_run():
-    """A-5: with noise on and a fixed seed, feed-forward cuts the RMSE at least two-fold."""
+    """A-5 flown with your model and controller (not graded): with noise on and a fixed
+    seed, feed-forward cuts the RMSE at least two-fold."""
+    from aerial_mobility.course import experiments as ex
     flat = ex.execute(ex.q5_2d("poly", "flat", 2.0), seed=3)
     zero = ex.execute(ex.q5_2d("poly", "zero", 2.0), seed=3)
     rmse_flat, rmse_zero = flat.metrics["rmse"]["combined"], zero.metrics["rmse"]["combined"]
