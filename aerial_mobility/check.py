@@ -94,7 +94,7 @@ def summarize(records, problems):
                                  or "no result (the test process ended during this test)"))
                 outcome[nodeid] = "failed"
             elif "skipped" in kinds:
-                skipped.append(next(p.get("reason", "") for p in phases))
+                skipped.append(next(p.get("message") or p.get("reason", "") for p in phases))
                 outcome[nodeid] = "skipped"
             else:
                 outcome[nodeid] = "passed"

@@ -120,6 +120,7 @@ _CHANNEL = pytest.StashKey[object]()
 _GRADING = pytest.StashKey[bool]()
 _CHECKING = pytest.StashKey[bool]()
 _NOT_STARTED = pytest.StashKey[dict]()
+_WAITING = pytest.StashKey[set]()
 
 
 def _send(config, **record):
@@ -252,7 +253,7 @@ def pytest_runtest_makereport(item, call):
                  or (report.when == "teardown" and report.failed)):
         record = dict(nodeid=item.nodeid, when=report.when, outcome=report.outcome,
                       reason="" if report.passed else _first_line(report))
-        if item.config.stash.get(_CHECKING, False) and report.failed:
+        if item.config.stash.get(_CHECKING, False) and not report.passed:
             record["message"] = _message(report)
         _send(item.config, **record)
 
@@ -260,6 +261,8 @@ def pytest_runtest_makereport(item, call):
 def _message(report):
     """The failure's message for ``check``: the first paragraph of the reason, or the
     assertion's 'E' lines (at most 1000 characters)."""
+    if isinstance(report.longrepr, tuple):             # a skip: (file, line, reason)
+        return str(report.longrepr[2]).removeprefix("Skipped: ")[:1000]
     text = str(report.longrepr) if report.longrepr is not None else ""
     lines = [l[1:].strip() for l in text.splitlines() if l.startswith("E ")]
     if not lines:
@@ -272,6 +275,17 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
     for problem, (functions, count) in sorted(config.stash.get(_NOT_STARTED, {}).items()):
         terminalreporter.write_line(f"Problem {problem}: not started, its {count} tests skipped "
                                     f"(complete {functions})")
+    waiting = set()
+    for report in terminalreporter.stats.get("skipped", []):
+        reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else ""
+        if "needs Problem" in reason:
+            waiting.add(report.nodeid)
+            found = re.findall(r"[AB]-\d", reason)
+            config.stash.setdefault(_WAITING, set()).update(found)
+    if waiting:
+        terminalreporter.write_line(
+            f"{len(waiting)} tests of the tools around your code wait for problems not done yet "
+            f"({', '.join(sorted(config.stash.get(_WAITING, set())))})")
 
 
 def pytest_sessionfinish(session):

@@ -22,14 +22,15 @@ def check_json(path, script, question, n_runs):
     return data
 
 
-# each question end to end is a (small) part of its problem's points
-PROBLEM_OF = {("2d.py", 2): ("A2", 1.5), ("2d.py", 3): ("A3", 0.5), ("2d.py", 4): ("A4", 1),
-              ("2d.py", 5): ("A5", 0.25), ("quadrotor.py", 2): ("B2", 1.5),
-              ("quadrotor.py", 3): ("B3", 1)}
+# each question end to end flies several problems' functions together: not graded (a slip
+# in one problem must not cost points in another); skipped until those problems are done
+NEEDS = {("2d.py", 2): ("A1", "A2"), ("2d.py", 3): ("A1", "A2", "A3"),
+         ("2d.py", 4): ("A1", "A2", "A4", "A5"), ("2d.py", 5): ("A1", "A2", "A5"),
+         ("quadrotor.py", 2): ("B1", "B2"), ("quadrotor.py", 3): ("B1", "B2", "B3")}
 
 
 @pytest.mark.parametrize("script, question", [
-    pytest.param(*key, marks=getattr(pytest.mark, PROBLEM_OF[key][0])(weight=PROBLEM_OF[key][1]), id=f"{key[0]}-{key[1]}")
+    pytest.param(*key, marks=pytest.mark.uses(*NEEDS[key]), id=f"{key[0]}-{key[1]}")
     for key in sorted(EXPECTED_RUNS)])
 def test_question_runs_end_to_end(run, tmp_path, script, question):
     out = tmp_path / "runs.json"

@@ -77,6 +77,34 @@ def fly(robot, control, n, disturbance=None):
     return np.array(log)
 
 
+def noise_check(label, make_student, make_reference, put_state, states, inputs, per_state,
+                sigmas, names, split):
+    """One-step noise statistics of the student's model (see tests/feedback.py): from each
+    state, ``per_state`` noisy steps of the student's vehicle against the noise-free step
+    of the reference. ``split(robot)`` -> (exact part, noisy part) of the state after a
+    step; the exact part (p, attitude, u) must equal the reference, the noisy part must be
+    the reference plus independent normal noise of standard deviation ``sigmas``."""
+    from feedback import noise_statistics
+    robot = make_student()
+    residuals, origin = [], []
+    for i, (x, u) in enumerate(zip(states, inputs)):
+        ref = quiet(make_reference())
+        put_state(ref, x)
+        ref.dynamics(np.array(u))
+        want_exact, want_noisy = split(ref)
+        for n in range(per_state):
+            put_state(robot, x)
+            robot.dynamics(np.array(u))
+            got_exact, got_noisy = split(robot)
+            if n == 0:
+                check([mismatches(f"{label}, noise on (state {i}): p, attitude and u", got_exact,
+                                  want_exact)])
+            residuals.append(np.asarray(got_noisy, dtype=float) - want_noisy)
+            origin.append(i)
+    at, why = noise_statistics(np.array(residuals), np.array(origin), names, sigmas)
+    assert not why, f"{label}, noise on{f' (state {at})' if at is not None else ''}: {why}"
+
+
 def compare_runs(label, got, want, rtol=LOOP_RTOL, atol=LOOP_ATOL):
     """'' when two logs agree, else the first step where they part."""
     if got.shape != want.shape:

@@ -9,8 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from hidden_support import (check, compare_runs, fly, mismatches, quiet, random_gains, ref_2d,
-                            ref_traj, student_2d, student_traj, student_with)
+from hidden_support import (check, compare_runs, fly, mismatches, noise_check, quiet,
+                            random_gains, ref_2d, ref_traj, student_2d, student_traj,
+                            student_with)
 
 S, R = student_2d.Quadrotor_2D, ref_2d.Quadrotor_2D
 G = 9.81
@@ -27,12 +28,13 @@ def twins(seed, cls_a=S, cls_b=R):
 
 
 # ------------------------------------------------------------------ A-1
-@pytest.mark.A1(weight=3)
+@pytest.mark.A1(weight=1.5)
 def test_a1_dynamics_matches_the_reference_at_random_states():
+    """Noise off (the noise is tested by its statistics: a model may draw it in any order)."""
     rng = np.random.default_rng(101)
     out = []
     for i in range(60):
-        stu, ref = twins(i)
+        stu, ref = (quiet(robot) for robot in twins(i))
         state = np.random.default_rng(1000 + i)
         set_state(stu, state)
         set_state(ref, np.random.default_rng(1000 + i))
@@ -46,22 +48,52 @@ def test_a1_dynamics_matches_the_reference_at_random_states():
     check(out)
 
 
-@pytest.mark.A1(weight=3)
+@pytest.mark.A1(weight=1.25)
 def test_a1_closed_loop_with_the_reference_controller():
+    """Noise off, a reset in the middle."""
     def control(robot, k):
         p_d = np.array([1.0, 1.0]) if k < 150 else np.array([-0.5, 0.3])
         return R.cascaded_control(robot, p_d, np.zeros(2), np.zeros(2))
 
     runs = []
     for cls in (student_with(S, cascaded_control=R.cascaded_control), R):
-        robot = cls(seed=5)
+        robot = quiet(cls(seed=5))
         first = fly(robot, control, 250)
         robot.reset(seed=6)
+        robot.theta, robot.omega = 0.4, -2.0
         runs.append(np.vstack([first, fly(robot, control, 150)]))
     check([compare_runs("A-1 model under the reference cascaded control", *runs)])
 
 
-@pytest.mark.A1(weight=1)
+@pytest.mark.A1(weight=3.75)
+def test_a1_noise_statistics_at_random_states():
+    """Noise on, other sigmas and seeds: p, theta, u as the noise-free reference; v and
+    omega the reference plus independent normal noise of standard deviation dt sigma."""
+    rng = np.random.default_rng(111)
+    states, inputs = [], []
+    for _ in range(6):
+        x = S()
+        set_state(x, rng)
+        states.append((x.p, x.v, x.theta, x.omega))
+        inputs.append(rng.uniform(-0.1, 0.35, 2))
+    sigma_t, sigma_r = 0.3, 0.45
+
+    def make():
+        robot = S(seed=77)
+        robot.sigma_t, robot.sigma_r = sigma_t, sigma_r
+        return robot
+
+    def put(robot, x):
+        robot.p, robot.v, robot.theta, robot.omega = np.array(x[0]), np.array(x[1]), x[2], x[3]
+
+    def split(robot):
+        return (np.r_[robot.p, robot.theta, robot.u], np.r_[robot.v, robot.omega])
+    noise_check("Quadrotor_2D.dynamics", make, R, put, states, inputs, 250,
+                (0.01 * sigma_t, 0.01 * sigma_t, 0.01 * sigma_r), ("v[0]", "v[1]", "omega"),
+                split)
+
+
+@pytest.mark.A1(weight=0.5)
 def test_a1_free_fall_and_spin_up_with_noise_off():
     robot = quiet(S())
     for _ in range(100):
@@ -225,7 +257,7 @@ def test_a4_closed_loop_with_the_reference_vehicle_and_feedforward():
     runs = []
     for traj_module in (student_traj, ref_traj):
         traj = ref_traj.FlatFeedforward(traj_module.Figure8(), G)
-        robot = R(seed=21)
+        robot = quiet(R(seed=21))
         t = robot.dt * np.arange(320)
         ref = traj.update(t)
 
@@ -275,7 +307,7 @@ def test_a5_closed_loop_on_the_polynomial_with_flatness_feedforward():
     for traj_module, cls in ((student_traj, R), (ref_traj, R)):     # the reference vehicle
         for T, end in ((2.0, (1.0, 0.0)), (2 * math.pi, (1.0, 0.6))):   # and a climb
             traj = traj_module.FlatFeedforward(traj_module.RestToRest(T, end=end), G)
-            robot = cls(seed=31)
+            robot = quiet(cls(seed=31))
             n = int(T / robot.dt + 1)
             ref = traj.update(robot.dt * np.arange(n))
 

@@ -4,9 +4,9 @@ import math
 import numpy as np
 import pytest
 
-from hidden_support import (check, compare_runs, fly, mismatches, quiet, random_gains,
-                            random_rotation, ref_3d, ref_traj, student_3d, student_traj,
-                            student_with)
+from hidden_support import (check, compare_runs, fly, mismatches, noise_check, quiet,
+                            random_gains, random_rotation, ref_3d, ref_traj, student_3d,
+                            student_traj, student_with)
 from am_reference.math_utils import quat_to_R
 
 S, R = student_3d.Quadrotor, ref_3d.Quadrotor
@@ -40,12 +40,13 @@ def same_attitude(label, a, b):
 
 
 # ------------------------------------------------------------------ B-1
-@pytest.mark.B1(weight=4.5)
+@pytest.mark.B1(weight=2.5)
 def test_b1_dynamics_matches_the_reference_at_random_states():
+    """Noise off (the noise is tested by its statistics: a model may draw it in any order)."""
     rng = np.random.default_rng(111)
     out = []
     for i in range(50):
-        stu, ref = S(seed=i), R(seed=i)
+        stu, ref = quiet(S(seed=i)), quiet(R(seed=i))
         d = rng.uniform(-1, 1, 3) if i % 2 else np.zeros(3)
         for robot in (stu, ref):
             set_state(robot, np.random.default_rng(1100 + i))
@@ -60,8 +61,9 @@ def test_b1_dynamics_matches_the_reference_at_random_states():
     check(out)
 
 
-@pytest.mark.B1(weight=4.5)
+@pytest.mark.B1(weight=1.5)
 def test_b1_closed_loop_with_the_reference_controller():
+    """Noise off, disturbance on, a reset in the middle."""
     spiral = ref_traj.Spiral(ref_traj.YawRamp(math.pi / 3, 3.0))
     ref = spiral.update(0.01 * np.arange(300))
 
@@ -70,14 +72,46 @@ def test_b1_closed_loop_with_the_reference_controller():
 
     runs = []
     for cls in (student_with(S, cascaded_control=R.cascaded_control), R):
-        robot = cls(seed=41)
+        robot = quiet(cls(seed=41))
         first = fly(robot, control, 300, lambda t: np.array([0.5, math.sin(t), 1.0]))
         robot.reset(seed=42)
+        robot.omega = np.array([1.0, -2.0, 0.5])
         runs.append(np.vstack([first, fly(robot, control, 150)]))
     check([compare_runs("B-1 model under the reference cascaded control", *runs)])
 
 
-@pytest.mark.B1(weight=1.5)
+@pytest.mark.B1(weight=6)
+def test_b1_noise_statistics_at_random_states():
+    """Noise on, other sigmas and seeds, a disturbance: p, q, u as the noise-free
+    reference; v and omega the reference plus independent normal noise of standard
+    deviation dt sigma."""
+    rng = np.random.default_rng(222)
+    states, inputs = [], []
+    for i in range(6):
+        x = S()
+        set_state(x, rng)
+        states.append((x.p, x.v, x.q, x.omega, rng.uniform(-1, 1, 3) if i % 2 else ZERO))
+        inputs.append(rng.uniform(-0.05, 0.17, 4))
+    sigma_t, sigma_r = 0.3, 0.45
+
+    def make():
+        robot = S(seed=78)
+        robot.sigma_t, robot.sigma_r = sigma_t, sigma_r
+        return robot
+
+    def put(robot, x):
+        robot.p, robot.v, robot.q = np.array(x[0]), np.array(x[1]), np.array(x[2])
+        robot.R, robot.omega, robot.d = quat_to_R(np.array(x[2])), np.array(x[3]), np.array(x[4])
+
+    def split(robot):
+        q = np.asarray(robot.q, dtype=float)
+        return (np.r_[robot.p, q * np.sign(q[0]), robot.u], np.r_[robot.v, robot.omega])
+    noise_check("Quadrotor.dynamics", make, R, put, states, inputs, 250,
+                (0.01 * sigma_t,) * 3 + (0.01 * sigma_r,) * 3,
+                ("v[0]", "v[1]", "v[2]", "omega[0]", "omega[1]", "omega[2]"), split)
+
+
+@pytest.mark.B1(weight=0.5)
 def test_b1_thrust_along_body_z_and_gyroscopic_coupling():
     rng = np.random.default_rng(12)
     robot = quiet(S())
