@@ -1,14 +1,18 @@
 """The mistakes students make, as source patches of the solution, and the grades they get.
 
-    python -m aerial_mobility.instructor.mutations [--only NAME ...] [--markdown PATH]
+    python -m aerial_mobility.instructor.mutations [--only NAME ... | --own] [--markdown PATH]
 
 Each entry of :data:`CATALOGUE` patches the instructor's solution (exact text, which must
-occur once) and is graded with the hidden tests. A *mistake* must lose at least half of its
-problem's points; a *rewrite* (a correct solution written differently) must keep them all,
-and no hidden test of another problem may fail (public tests of later problems fly the
-student's own earlier functions: what they cost is listed as the cascade). The script prints the table (mistake ->
-points of its problem before / after) and exits 1 if an entry breaks that rule. It grades
-every entry (about 10-20 s each); the test suite checks only a few.
+occur once) and is graded with the hidden tests; the same run gives the grade of the public
+tests alone (what ``python -m aerial_mobility.check`` shows the student). A *mistake* must
+lose at least half of its problem's points at the hidden grade and at least a quarter with
+the public tests only; a *rewrite* (a correct solution written differently, drawing the
+noise in another order included) must keep them all; outside its own problem an entry may
+cost at most 1 point, and no hidden test of another problem may fail (every test takes the
+reference, or values tabulated from it, for the other problems' functions). The script
+prints the table and, per problem, how many mistakes lose a quarter (public) and half
+(hidden); it exits 1 if an entry breaks a rule. About 20-60 s per entry; the test suite
+checks only a few.
 """
 import argparse
 import sys
@@ -49,7 +53,7 @@ CATALOGUE = [
        "self.p = self.p + self.dt * pdot + self.dt * self.sigma_t * self.rng.standard_normal(2)"),
       (F2D, "self.v = self.v + self.dt * vdot + self.dt * self.sigma_t * self.rng.standard_normal(2)",
        "self.v = self.v + self.dt * vdot")),
-    M("a1_noise_order", "A-1", "omega's noise drawn before v's (draw order)",
+    C("a1_noise_order", "A-1", "omega's noise drawn before v's (another order, the same distribution)",
       (F2D, "        self.p = self.p + self.dt * pdot\n",
        "        n_omega = self.rng.standard_normal()\n        self.p = self.p + self.dt * pdot\n"),
       (F2D, "+ self.dt * self.sigma_r * self.rng.standard_normal())",
@@ -247,6 +251,108 @@ CATALOGUE = [
 ]
 
 
+#: Entries written from first principles for issue 17 (what the physics, the noise's
+#: statistics, resets, clipping and feed-forward allow to go wrong), not from the list above.
+OWN = [
+    # ---------------------------------------------------------------- A-1
+    M("a1_sigma_swapped", "A-1", "velocity noise scaled by sigma_r instead of sigma_t",
+      (F2D, "self.dt * self.sigma_t * self.rng.standard_normal(2)",
+       "self.dt * self.sigma_r * self.rng.standard_normal(2)")),
+    M("a1_one_draw_for_both_axes", "A-1", "one normal draw added to both velocity components",
+      (F2D, "self.dt * self.sigma_t * self.rng.standard_normal(2)",
+       "self.dt * self.sigma_t * self.rng.standard_normal()")),
+    M("a1_uniform_noise", "A-1", "uniform noise on [-1, 1] instead of a standard normal draw",
+      (F2D, "self.dt * self.sigma_t * self.rng.standard_normal(2)",
+       "self.dt * self.sigma_t * self.rng.uniform(-1.0, 1.0, 2)")),
+    M("a1_symplectic_theta", "A-1", "theta advanced with the new omega (semi-implicit Euler)",
+      (F2D, "thetadot = self.omega", "thetadot = self.omega + self.dt * tau / self.J")),
+    M("a1_B_transposed", "A-1", "[T, tau] = B^T u",
+      (F2D, "T, tau = self.B @ self.u", "T, tau = self.B.T @ self.u")),
+    M("a1_upper_clip_only", "A-1", "rotor forces clipped at umax only (negative forces kept)",
+      (F2D, "self.u = np.minimum(np.maximum(u, self.umin), self.umax)",
+       "self.u = np.minimum(np.asarray(u, dtype=float), self.umax)")),
+    # ---------------------------------------------------------------- A-2
+    M("a2_no_tau_d", "A-2", "A-5's angular-acceleration feed-forward tau_d left out",
+      (F2D, "- self.K_Dtau * (self.omega - omega_d) + tau_d)",
+       "- self.K_Dtau * (self.omega - omega_d))")),
+    M("a2_thrust_fy", "A-2", "thrust m f_d,y (the vertical component) instead of the projection",
+      (F2D, "T = self.m * (-np.sin(self.theta) * f_d[0] + np.cos(self.theta) * f_d[1])",
+       "T = self.m * f_d[1]")),
+    M("a2_no_v_d", "A-2", "velocity feed-forward v_d left out (K_D v)",
+      (F2D, "- self.K_D * (self.v - v_d))", "- self.K_D * self.v)")),
+    # ---------------------------------------------------------------- A-3
+    C("a3_gain_every_step", "A-3", "control.lqr solved in every call (slow, against the hint, but right)",
+      (F2D, "U = -self.K_lqr @ (x - x_d)                       # U = -K (x - x_d)",
+       "import control\n        K, _, _ = control.lqr(*lqr_hover_model(self.g), self.Q_lqr, self.R_lqr)\n"
+       "        U = -np.asarray(K) @ (x - x_d)")),
+    M("a3_error_sign", "A-3", "U = -K (x_d - x) (error the wrong way round)",
+      (F2D, "U = -self.K_lqr @ (x - x_d)", "U = -self.K_lqr @ (x_d - x)")),
+    M("a3_angle_sign_in_state", "A-3", "theta and omega entered with the opposite sign in x",
+      (F2D, "self.v[0], self.v[1], self.theta, self.omega])",
+       "self.v[0], self.v[1], -self.theta, -self.omega])")),
+    # ---------------------------------------------------------------- A-4
+    M("a4_vx_sign", "A-4", "sign slip in v_x (d/dt sin t = -cos t)",
+      (FTRAJ, "v = _stack(np.cos(t), -np.sin(phase))", "v = _stack(-np.cos(t), -np.sin(phase))")),
+    M("a4_amplitude", "A-4", "the 0.5 of p_y dropped (derivatives kept)",
+      (FTRAJ, "p = _stack(np.sin(t), 0.5 * np.cos(phase))", "p = _stack(np.sin(t), np.cos(phase))")),
+    # ---------------------------------------------------------------- A-5
+    M("a5_thrust_fy", "A-5", "T/m = (a - g_vec)_y (small-angle habit) instead of |a - g_vec|",
+      (FTRAJ, "thrust = np.linalg.norm(f, axis=-1)", "thrust = f[..., 1]")),
+    M("a5_body_x_sign", "A-5", "body x axis [cos theta, -sin theta]",
+      (FTRAJ, "x = np.stack([np.cos(theta), np.sin(theta)], axis=-1)",
+       "x = np.stack([np.cos(theta), -np.sin(theta)], axis=-1)")),
+    C("a5_rewrite_unit_start", "A-5", "start conditions as c_k = 0 (no factorials: the same equations)",
+      (FTRAJ, "conditions[k, k] = math.factorial(k)", "conditions[k, k] = 1.0")),
+    # ---------------------------------------------------------------- B-1
+    M("b1_sigma_swapped", "B-1", "velocity noise scaled by sigma_r instead of sigma_t",
+      (F3D, "self.dt * self.sigma_t * self.rng.standard_normal(3)",
+       "self.dt * self.sigma_r * self.rng.standard_normal(3)")),
+    M("b1_noise_on_position", "B-1", "translational noise added to p instead of v",
+      (F3D, "self.p = self.p + self.dt * pdot",
+       "self.p = self.p + self.dt * pdot + self.dt * self.sigma_t * self.rng.standard_normal(3)"),
+      (F3D, "self.v = self.v + self.dt * vdot + self.dt * self.sigma_t * self.rng.standard_normal(3)",
+       "self.v = self.v + self.dt * vdot")),
+    M("b1_J_not_inverted", "B-1", "omega' = J (tau - omega x J omega)",
+      (F3D, "omegadot = self.J_inv @ (tau", "omegadot = self.J @ (tau")),
+    M("b1_new_omega_in_q", "B-1", "q integrated with the updated omega",
+      (F3D, "self.q = quat_integrate(self.q, self.omega, self.dt)",
+       "self.q = quat_integrate(self.q, self.omega + self.dt * omegadot, self.dt)")),
+    C("b1_noise_order", "B-1", "omega's noise drawn before v's (another order, the same distribution)",
+      (F3D, "        self.p = self.p + self.dt * pdot\n",
+       "        n_omega = self.rng.standard_normal(3)\n        self.p = self.p + self.dt * pdot\n"),
+      (F3D, "+ self.dt * self.sigma_r * self.rng.standard_normal(3))",
+       "+ self.dt * self.sigma_r * n_omega)")),
+    # ---------------------------------------------------------------- B-2
+    M("b2_vee_sign", "B-2", "attitude error vee(R_e^T - R_e) (sign)",
+      (F3D, "vee(R_e - R_e.T)", "vee(R_e.T - R_e)")),
+    M("b2_no_gyroscopic_term", "B-2", "the gyroscopic feed-forward omega x J omega left out",
+      (F3D, "tau = self.J @ alpha + cross(self.omega, self.J @ self.omega)", "tau = self.J @ alpha")),
+    M("b2_no_guard", "B-2", "no guard for |n| = 0 (NaN when f_d is vertical)",
+      (F3D, "if n_norm > 1e-12:", "if True:")),
+    M("b2_spiral_ay_sign", "B-2", "sign slip in the spiral's a_y",
+      (FTRAJ, "a = _stack(-4 * np.sin(2 * t), -4 * np.cos(2 * t), 0 * t)",
+       "a = _stack(-4 * np.sin(2 * t), 4 * np.cos(2 * t), 0 * t)")),
+    M("b2_thrust_fz", "B-2", "thrust m f_d,z instead of (R e3) . f_d",
+      (F3D, "T = self.m * (self.R[:, 2] @ f_d)", "T = self.m * f_d[2]")),
+    # ---------------------------------------------------------------- B-3
+    M("b3_previous_thrust", "B-3", "L1 predictor driven by the last step's applied thrust (self.u)",
+      (F3D, "T_applied = self.B[0] @ np.minimum(np.maximum(u, self.umin), self.umax)",
+       "T_applied = self.B[0] @ self.u")),
+    M("b3_gain_without_exp", "B-3", "adaptation gain -a_s / (e^{a_s dt} - 1), without e^{a_s dt}",
+      (F3D, "self._l1_gain = -self.A_s * e / math.expm1(", "self._l1_gain = -self.A_s / math.expm1(")),
+    M("b3_no_lowpass", "B-3", "d_hat = d_new (the low-pass filter left out)",
+      (F3D, "self.d_hat = self.lpf_alpha * self.d_hat + (1.0 - self.lpf_alpha) * d_new",
+       "self.d_hat = d_new")),
+    M("b3_proportional", "B-3", "d_hat = K_I (p - p_d): the error itself, not its integral",
+      (F3D, "self.d_hat = self.K_I * self.int_e_p", "self.d_hat = self.K_I * (self.p - p_d)")),
+    M("b3_predictor_without_dt", "B-3", "v_hat += v_hat' (dt left out of the predictor step)",
+      (F3D, "self.v_hat = self.v_hat + self.dt * v_hat_dot", "self.v_hat = self.v_hat + v_hat_dot")),
+    C("b3_gain_every_step", "B-3", "the L1 gain recomputed in every call (no cache)",
+      (F3D, "if self._l1_gain is None:", "if True:")),
+]
+CATALOGUE += OWN
+
+
 def apply(mutation, out, root=grade.ROOT):
     """Write the student files with ``mutation`` applied under ``out`` (a submission)."""
     texts = {rel: (root / rel).read_text() for rel in grade.student_files(root)}
@@ -268,37 +374,70 @@ def grade_mutation(mutation, **options):
         return grade.grade(apply(mutation, Path(tmp)), grade.HIDDEN_TESTS, **options)
 
 
+def public_points(result):
+    """``{problem: points}`` of the same run with the public tests only (the practice grade
+    a student sees with ``check``: public weights scaled to the problem's points)."""
+    rows = grade.score([t for t in result.tests if not t.hidden], hidden=False)
+    return {r["problem"]: r["points"] for r in rows}
+
+
 def verdict(mutation, result, baseline):
     """'' if the entry behaves as it must, else why not.
 
-    A hidden test of another problem must not fail (they use the reference for the other
-    problems' functions); public tests of later problems may (they fly the student's own
-    earlier functions): those points are reported, not held against the entry.
+    A mistake loses at least half of its problem at the hidden grade and at least a
+    quarter with the public tests alone (so that it shows before the deadline); a rewrite
+    keeps every point of both; outside its problem an entry costs at most 1 point, and no
+    hidden test of another problem may fail (tests use the reference, or tabulated
+    reference values, for the other problems' functions).
     """
     points = {r["problem"]: r["points"] for r in result.rows}
+    public = public_points(result)
     own, full = points[mutation.problem], grade.POINTS[mutation.problem]
     charged = sorted({t.problem for t in result.tests if t.hidden and t.outcome != "passed"
                       and t.problem != mutation.problem})
     if charged:
         return f"hidden tests of {', '.join(charged)} fail too"
+    outside = sum(baseline[p] - v for p, v in points.items() if p != mutation.problem)
+    if outside > 1 + 1e-9:
+        return f"costs {outside:g} points outside {mutation.problem}"
     if mutation.kind == "mistake" and own > full / 2:
         return f"keeps {own:g} of {full} points"
-    if mutation.kind == "rewrite" and own < full:
-        return f"loses {full - own:g} points"
+    if mutation.kind == "mistake" and public[mutation.problem] > 0.75 * full:
+        return f"public tests alone keep {public[mutation.problem]:g} of {full} points"
+    if mutation.kind == "rewrite" and (own < full or public[mutation.problem] < full):
+        return f"loses {full - min(own, public[mutation.problem]):g} points"
     return ""
 
 
 def cascade(mutation, result, baseline):
-    """Points lost in other problems (public tests flying the student's own functions)."""
+    """Points lost in other problems."""
     lost = {r["problem"]: baseline[r["problem"]] - r["points"] for r in result.rows
             if r["problem"] != mutation.problem and r["points"] < baseline[r["problem"]]}
     return ", ".join(f"{p} -{v:g}" for p, v in lost.items()) or "-"
+
+
+def figures(results):
+    """Per problem, over its mistakes: how many lose at least a quarter with the public tests
+    only, and at least half at the hidden grade (``results``: [(mutation, grade result)])."""
+    lines = ["| problem | mistakes | lose >= 1/4, public tests only | lose >= 1/2, hidden grade |",
+             "|---|---:|---:|---:|"]
+    for problem, full in grade.POINTS.items():
+        mine = [(m, r) for m, r in results if m.kind == "mistake" and m.problem == problem]
+        if not mine:
+            continue
+        public = sum(public_points(r)[problem] <= 0.75 * full for _, r in mine)
+        hidden = sum({x["problem"]: x["points"] for x in r.rows}[problem] <= full / 2
+                     for _, r in mine)
+        lines.append(f"| {problem} | {len(mine)} | {public} | {hidden} |")
+    return lines
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="python -m aerial_mobility.instructor.mutations",
                                      description=__doc__.strip().splitlines()[0])
     parser.add_argument("--only", nargs="+", metavar="NAME", help="grade only these entries")
+    parser.add_argument("--own", action="store_true",
+                        help="grade only the entries written from first principles (OWN)")
     parser.add_argument("--markdown", metavar="PATH", help="also write the table as Markdown")
     parser.add_argument("--as-root", action="store_true", help="passed on to the grader")
     args = parser.parse_args(argv)
@@ -307,7 +446,8 @@ def main(argv=None):
     if unknown:
         print(f"mutations: error: no entry {', '.join(unknown)}", file=sys.stderr)
         return 2
-    entries = [m for m in CATALOGUE if not args.only or m.name in args.only]
+    pool = OWN if args.own else CATALOGUE
+    entries = [m for m in pool if not args.only or m.name in args.only]
     options = {"as_root": args.as_root}
     try:
         with tempfile.TemporaryDirectory(prefix="am_solution_") as tmp:
@@ -317,27 +457,30 @@ def main(argv=None):
         print(f"mutations: error: {exc}", file=sys.stderr)
         return 2
     baseline = {r["problem"]: r["points"] for r in base.rows}
-    rows = ["| entry | kind | problem | what | points before | after | other problems "
-            "(public cascade) | total | verdict |", "|---|---|---|---|---|---|---|---|---|"]
+    rows = ["| entry | kind | problem | what | points before | hidden grade | public tests "
+            "only | other problems | total | verdict |", "|---|---|---|---|---|---|---|---|---|---|"]
     print(f"solution: {base.total:g} / 100")
-    bad = 0
+    bad, results = 0, []
     for m in entries:
         result = grade_mutation(m, **options)
+        results.append((m, result))
         points = {r["problem"]: r["points"] for r in result.rows}
         why = verdict(m, result, baseline)
         bad += bool(why)
         what = m.what.replace("|", "\\|")
         line = (f"| {m.name} | {m.kind} | {m.problem} | {what} | {baseline[m.problem]:g} / "
-                f"{grade.POINTS[m.problem]} | {points[m.problem]:g} | {cascade(m, result, baseline)}"
+                f"{grade.POINTS[m.problem]} | {points[m.problem]:g} | "
+                f"{public_points(result)[m.problem]:g} | {cascade(m, result, baseline)}"
                 f" | {result.total:g} | {why or 'ok'} |")
         rows.append(line)
         print(line, flush=True)
+    summary = figures(results)
+    print("\n".join(summary))
     if args.markdown:
         from ..course.files import atomic_write
-        atomic_write(args.markdown, "\n".join(rows) + "\n")
+        atomic_write(args.markdown, "\n".join(rows + [""] + summary) + "\n")
     print(f"{len(entries) - bad} of {len(entries)} entries as they must be")
     return 1 if bad else 0
-
 
 if __name__ == "__main__":
     sys.exit(main())
