@@ -52,10 +52,31 @@ def test_stdout_on_a_full_device_is_one_line(tmp_path):
 
 @pytest.mark.uses("A1", "A2")
 def test_stdout_closed_early_like_head_is_no_traceback(tmp_path):
-    """`python 2d.py 2 | head -1`: the reader goes away after one line."""
+    """`python 2d.py 2 | head -1` and `python 2d.py 2 | true`: the reader goes away.
+
+    With the reader gone before the first line (`| true`) the first write fails: status
+    EXIT_FAILED, one clean end. After one line (`| head -1`) the outcome depends on timing
+    (an output that fits in the pipe is written in full before the reader closes it, and
+    the script exits 0), so that case asserts only what holds either way: no traceback.
+    """
     env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT))
-    proc = subprocess.Popen([sys.executable, str(ROOT / "2d.py"), "2", "--no-vis", "--no-plot"],
-                            cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+    command = [sys.executable, str(ROOT / "2d.py"), "2", "--no-vis", "--no-plot"]
+    read_end, write_end = os.pipe()
+    os.close(read_end)                                   # what `| true` leaves behind
+    proc = subprocess.Popen(command, cwd=tmp_path, env=env, stdout=write_end,
+                            stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
+                            start_new_session=True)
+    os.close(write_end)
+    try:
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert b"Traceback" not in err and b"BrokenPipe" not in err, err
+    assert proc.returncode == jobs.EXIT_FAILED
+
+    proc = subprocess.Popen(command, cwd=tmp_path, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
                             start_new_session=True)
     try:
@@ -67,8 +88,8 @@ def test_stdout_closed_early_like_head_is_no_traceback(tmp_path):
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
     assert first.startswith(b"2d.py question 2")
-    assert b"Traceback" not in err and b"BrokenPipe" not in err
-    assert proc.returncode != 0
+    assert b"Traceback" not in err and b"BrokenPipe" not in err, err
+    assert proc.returncode in (0, jobs.EXIT_FAILED)
 
 
 @pytest.mark.parametrize("setup, args, named", [

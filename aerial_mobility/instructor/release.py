@@ -209,11 +209,24 @@ quadrotor (Part B, `quadrotor.py`). **Please only complete the '...' parts**: ea
 `raise NotImplementedError("Problem ...")` line in the functions below. Everything else
 already works and should not need changing.
 
-## Set up
+## Check your work: `python -m aerial_mobility.check`
 
 ```bash
-pip install -e ".[test]"
+pip install -e ".[test]"                  # once
+python -m aerial_mobility.check           # every problem, one line each
+python -m aerial_mobility.check A-2       # one problem (A-1 ... A-5, B-1 ... B-3)
 ```
+
+It runs the public tests and prints one line per problem: the public points earned
+(`A-1  3 / 3  all 5 public tests pass`), `not started` while the problem's functions still
+raise `NotImplementedError`, or the first thing to fix: the function, the input it was
+given (state, time, gains), the first quantity that differs, expected against got, and for
+a run the step at which it departs from the reference. Your functions are compared with
+values tabulated from the reference solution (`tests/data/`), one problem at a time: a
+slip in A-1 never shows up in A-2's line. The public tests carry part of each problem's
+points; the hidden tests used at grading check the same functions at other states, gains
+and times, so a problem whose public tests all pass has no kind of mistake left that the
+grade looks for. It always exits with status 0.
 
 ## What to complete
 
@@ -226,13 +239,13 @@ Each function's docstring states the problem, the equations and a hint. Run a qu
 assignment sheet); `--help` lists every option. A question whose function is not completed
 yet stops with one line naming the problem, the function and the file:line to edit.
 
-## Check your work
+## The tests with pytest
 
-- one problem: `pytest -m A2` (markers A1 ... A5, B1 ... B3); an unfinished problem's tests
-  report "Problem A-2 not implemented yet".
-- everything: `pytest` (the points per problem are in the table above).
-- the tests without a marker check the tools around your code (metrics, maths, command line);
-  they pass from the start.
+- `pytest -m A2` runs one problem's tests (markers A1 ... A5, B1 ... B3), `pytest` all of
+  them; a problem not started is skipped with one line (`Problem A-2: not started ...`).
+- the tests without a marker check the tools around your code (metrics, maths, command
+  line) and whole runs of the questions; those that need a problem you have not done yet
+  are skipped until you have.
 
 Figures are saved under `figures/`; the meshcat animation opens in the browser (`--no-vis`
 to skip it). `--seeds N` and `--sweep` run several seeds or a gain grid one after the other

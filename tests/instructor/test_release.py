@@ -91,9 +91,10 @@ def test_a_missing_stub_is_one_line_with_problem_function_and_place(student):
     assert "raise NotImplementedError('Problem A-2" in stub_line
 
 
-def test_in_the_release_infrastructure_passes_and_exactly_the_problem_tests_fail(student):
-    """Graded tests fail (stubs); the others pass, or are skipped when they need a problem
-    not implemented yet (or Chromium): never a failure, with or without Chromium."""
+def test_in_the_release_infrastructure_passes_and_the_problem_tests_are_skipped(student):
+    """Graded tests of problems not started are skipped (one line per problem); the others
+    pass, or are skipped when they need a problem not implemented yet (or Chromium): never
+    a failure, with or without Chromium."""
     out, _ = student
     outcomes, graded = run_pytest(out)
     problem = {k: o for k, o in outcomes.items() if k in graded}
@@ -101,7 +102,7 @@ def test_in_the_release_infrastructure_passes_and_exactly_the_problem_tests_fail
     assert len(problem) > 40 and len(infra) > 60 and len(graded) == len(problem)
     assert [k for k, o in infra.items() if o == "failed"] == []
     assert sum(o == "passed" for o in infra.values()) > 60
-    assert [k for k, o in problem.items() if o != "failed"] == []
+    assert [k for k, o in problem.items() if o != "skipped"] == []
 
 
 def test_failing_stub_tests_say_which_problem(student):
@@ -110,7 +111,9 @@ def test_failing_stub_tests_say_which_problem(student):
                            "-m", "A2", "tests/test_quadrotor_2d.py"], cwd=out,
                           capture_output=True, text=True,
                           env=dict(os.environ, PYTHONPATH=str(out), MPLBACKEND="Agg"))
-    assert "Problem A-2 not implemented yet (complete Quadrotor_2D.cascaded_control" in proc.stdout
+    assert ("Problem A-2: not started, its 4 tests skipped (complete "
+            "Quadrotor_2D.cascaded_control in aerial_mobility/quadrotor_2d.py)") in proc.stdout
+    assert "failed" not in proc.stdout
 
 
 def grade_options():
@@ -126,7 +129,7 @@ def test_grade_command_on_the_release_prints_the_table_reasons_and_json(student,
                           capture_output=True, text=True, cwd=ROOT, timeout=900)
     assert proc.returncode == 0, proc.stderr
     assert "0.0 / 100" in proc.stdout and "public tests only" in proc.stdout
-    assert "A-2: 2 not passed" in proc.stdout
+    assert "A-2: 4 not passed" in proc.stdout
     assert "Problem A-2 not implemented yet (complete Quadrotor_2D.cascaded_control" in proc.stdout
     data = json.loads(report.read_text())
     assert data["total"] == 0 and data["max_total"] == 100 and data["hidden"] is False
