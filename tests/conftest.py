@@ -231,6 +231,10 @@ def pytest_runtest_makereport(item, call):
     outcome = yield
     report = outcome.get_result()
     info = problem_of(item)
+    if (info and report.when == "call" and report.skipped
+            and item.config.stash.get(_GRADING, False)):     # pytest.skip from graded code
+        report.outcome = "failed"
+        report.longrepr = "skipped during the test (pytest.skip in the code under test?): failed"
     if report.failed and call.excinfo is not None:
         if call.excinfo.errisinstance(TestTimeLimit):
             report.longrepr = (f"time limit of {info[2]:g} s reached (an endless loop?)"

@@ -10,7 +10,7 @@ from feedback import check_call, table
 
 
 @pytest.mark.parametrize("T", [2.0, 2 * math.pi])
-@pytest.mark.A5(weight=0.5)
+@pytest.mark.A5(weight=0.75)
 def test_polynomial_meets_its_nine_boundary_conditions(T):
     traj = RestToRest(T)
     at_start = [float(traj.scalar(0.0, k)) for k in range(4)]       # p, v, a, jerk at 0
@@ -30,15 +30,21 @@ def _finite_difference(f, t, h=1e-5):
 @pytest.mark.parametrize("make", [   # built in the test: a stub must not break collection
     pytest.param(Figure8, marks=pytest.mark.A4(weight=0.75), id="figure8"),
     pytest.param(Spiral, marks=pytest.mark.B2(weight=0.5), id="spiral"),
-    pytest.param(lambda: RestToRest(2.0), marks=pytest.mark.A5(weight=0.25), id="poly2"),
-    pytest.param(lambda: RestToRest(2 * math.pi), marks=pytest.mark.A5(weight=0.25), id="poly2pi")])
+    # RestToRest's derivatives are given code (consistent for any coefficients): not graded
+    pytest.param(lambda: RestToRest(2.0), marks=pytest.mark.uses("A5"), id="poly2"),
+    pytest.param(lambda: RestToRest(2 * math.pi), marks=pytest.mark.uses("A5"), id="poly2pi")])
 def test_each_derivative_is_the_derivative_of_the_one_before(make):
     traj = make()
     t = np.linspace(0.1, 1.9, 37)
     names = ["p", "v", "a", "j", "s"] if traj.update(0.0).j is not None else ["p", "v", "a"]
+    ref = traj.update(t)
+    for name in names:
+        value = np.asarray(getattr(ref, name), dtype=float)
+        assert value.shape[0] == len(t) and np.all(np.isfinite(value)), f"{name} is not finite"
+    assert np.ptp(np.asarray(ref.p, dtype=float), axis=0).max() > 0.05, "p does not move"
     for lower, higher in zip(names, names[1:]):
         fd = _finite_difference(lambda x, name=lower: getattr(traj.update(x), name), t)
-        np.testing.assert_allclose(fd, getattr(traj.update(t), higher), atol=1e-4,
+        np.testing.assert_allclose(fd, getattr(ref, higher), atol=1e-4,
                                    err_msg=f"d{lower}/dt")
 
 
@@ -68,7 +74,7 @@ def test_setpoint_and_naive_references():
     assert ref.p.shape == (3, 2) and np.all(ref.v == 0)
 
 
-@pytest.mark.A5(weight=1.0)
+@pytest.mark.A5(weight=1.25)
 def test_flatness_matches_the_tabulated_values():
     """40 accelerations (a quarter with the thrust pointing down), jerks and snaps."""
     data = table("A-5")
@@ -93,14 +99,18 @@ def test_flatness_at_hover_and_in_a_steady_turn():
     assert theta == pytest.approx(-math.pi / 4)
 
 
-@pytest.mark.A5(weight=0.25)
+@pytest.mark.uses("A5")
 def test_flatness_is_consistent_with_the_angle_it_implies():
-    """omega_d and tau_d are the first and second derivative of the flat theta(t)."""
+    """omega_d and tau_d are the first and second derivative of the flat theta(t) (not
+    graded: a function that returns a's, j's and s's x components is consistent too)."""
     traj, g = RestToRest(2.0), 9.81
     t = np.linspace(0.2, 1.8, 33)
     theta_of = lambda x: flatness_2d(traj.update(x).a, traj.update(x).j, traj.update(x).s, g)[0]
     omega_of = lambda x: flatness_2d(traj.update(x).a, traj.update(x).j, traj.update(x).s, g)[1]
-    _, omega_d, tau_d = flatness_2d(traj.update(t).a, traj.update(t).j, traj.update(t).s, g)
+    theta, omega_d, tau_d = (np.asarray(x, dtype=float) for x in
+                             flatness_2d(traj.update(t).a, traj.update(t).j, traj.update(t).s, g))
+    assert all(np.all(np.isfinite(x)) for x in (theta, omega_d, tau_d)), "not finite"
+    assert np.ptp(theta) > 0.01, "the flat attitude does not move along the polynomial"
     np.testing.assert_allclose(_finite_difference(theta_of, t), omega_d, atol=1e-5)
     np.testing.assert_allclose(_finite_difference(omega_of, t), tau_d, atol=1e-4)
 
