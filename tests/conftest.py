@@ -277,7 +277,8 @@ def _message(report):
 def pytest_terminal_summary(terminalreporter, exitstatus, config):
     """One line per problem not started (its tests are skipped, not failed)."""
     for problem, (functions, count) in sorted(config.stash.get(_NOT_STARTED, {}).items()):
-        terminalreporter.write_line(f"Problem {problem}: not started, its {count} tests skipped "
+        tests = f"its {count} tests" if count != 1 else "its test"
+        terminalreporter.write_line(f"Problem {problem}: not started, {tests} skipped "
                                     f"(complete {functions})")
     waiting = set()
     for report in terminalreporter.stats.get("skipped", []):
