@@ -177,8 +177,13 @@ def test_b2_closed_loop_on_the_reference_model():
         first = fly(robot, control, 300)
         robot.reset(seed=52)
         second = fly(robot, lambda r, k: r.cascaded_control(np.ones(3), ZERO, ZERO, 0.8), 200)
-        runs.append(np.vstack([first, second]))
-    check([compare_runs("B-2 spiral with yaw ramp, then a yawed setpoint", *runs)])
+        robot.reset(seed=53)
+        quiet(robot)                                  # straight up: f_d vertical, |n| = 0
+        third = fly(robot, lambda r, k: r.cascaded_control(np.array([0, 0, 1.0]), ZERO, ZERO,
+                                                           0.0), 100)
+        runs.append(np.vstack([first, second, third]))
+    check([compare_runs("B-2 spiral with yaw ramp, then a yawed setpoint, then straight up",
+                        *runs)])
 
 
 @pytest.mark.B2(weight=2)
