@@ -114,3 +114,69 @@ def compare_runs(label, got, want, rtol=LOOP_RTOL, atol=LOOP_ATOL):
         return ""
     k = int(np.argmax(bad.any(axis=1)))
     return f"{label}: the run departs from the reference at step {k + 1} of {len(got)}"
+
+
+# Closed loops without callbacks: under the grader the student's objects live in another
+# process, so instead of mixing classes the two halves of a loop run on two vehicles whose
+# state is copied each step (the same numbers as one mixed vehicle, far fewer round trips).
+STATE_2D = ("p", "v", "theta", "omega")
+STATE_3D = ("p", "v", "q", "R", "omega")
+
+
+def read_state(robot, names):
+    """``{name: value}`` of ``robot`` (plain floats and fresh arrays)."""
+    out = {}
+    for name in names:
+        value = getattr(robot, name)
+        out[name] = np.array(value, dtype=float) if np.ndim(value) else float(value)
+    return out
+
+
+def put_state(robot, state):
+    for name, value in state.items():
+        setattr(robot, name, value.copy() if isinstance(value, np.ndarray) else value)
+
+
+def flatten(state, names):
+    return np.concatenate([np.ravel(state[name]) for name in names])
+
+
+def fly_model(student, law_vehicle, control, n, names, disturbance=None, t0=0.0):
+    """The student's model under a reference law: each step ``law_vehicle`` (a reference
+    instance with the law's settings) is put in the student's state and answers
+    ``control(law_vehicle, k, t)``; the student's ``dynamics`` applies it. The log holds the
+    student's state (and u) after each step."""
+    names = tuple(names)
+    state = read_state(student, names)
+    log = []
+    for k in range(n):
+        t = t0 + 0.01 * k
+        put_state(law_vehicle, state)
+        if disturbance is not None:
+            law_vehicle.d = disturbance(t)
+            student.d = disturbance(t)
+        u = control(law_vehicle, k, t)
+        student.dynamics(np.asarray(u, dtype=float))
+        state = read_state(student, names + ("u",))
+        log.append(flatten(state, names + ("u",)))
+        state.pop("u")
+    return np.array(log)
+
+
+def fly_law(model, student, control, n, names, disturbance=None, extra=()):
+    """A law of the student's on the reference model: each step the student's vehicle is put
+    in the state of ``model`` (a reference instance; its last applied ``u`` too) and answers
+    ``control(student, k, t)``; the model's ``dynamics`` applies it. The log holds the
+    model's state, the command and ``extra`` attributes of the student's vehicle."""
+    names = tuple(names)
+    log = []
+    for k in range(n):
+        t = float(model.t)
+        if disturbance is not None:
+            model.d = disturbance(t)
+        put_state(student, read_state(model, names + ("u",)))
+        u = np.asarray(control(student, k, t), dtype=float)
+        more = [np.ravel(np.asarray(getattr(student, name), dtype=float)) for name in extra]
+        model.dynamics(u)
+        log.append(np.concatenate([flatten(read_state(model, names), names), u, *more]))
+    return np.array(log)

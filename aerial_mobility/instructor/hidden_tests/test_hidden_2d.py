@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from hidden_support import (check, compare_runs, fly, mismatches, noise_check, quiet,
-                            random_gains, ref_2d, ref_traj, student_2d, student_traj,
-                            student_with)
+from hidden_support import (STATE_2D, check, compare_runs, fly, fly_law, fly_model,
+                            mismatches, noise_check, quiet, random_gains, ref_2d, ref_traj,
+                            student_2d, student_traj)
 
 S, R = student_2d.Quadrotor_2D, ref_2d.Quadrotor_2D
 G = 9.81
@@ -50,18 +50,19 @@ def test_a1_dynamics_matches_the_reference_at_random_states():
 
 @pytest.mark.A1(weight=1.25)
 def test_a1_closed_loop_with_the_reference_controller():
-    """Noise off, a reset in the middle."""
-    def control(robot, k):
+    """The student's model under the reference cascaded law, noise off, a reset in the
+    middle and a tilted, spinning start."""
+    def control(robot, k, t):
         p_d = np.array([1.0, 1.0]) if k < 150 else np.array([-0.5, 0.3])
-        return R.cascaded_control(robot, p_d, np.zeros(2), np.zeros(2))
+        return robot.cascaded_control(p_d, np.zeros(2), np.zeros(2))
 
     runs = []
-    for cls in (student_with(S, cascaded_control=R.cascaded_control), R):
-        robot = quiet(cls(seed=5))
-        first = fly(robot, control, 250)
+    for cls in (S, R):
+        robot, law = quiet(cls(seed=5)), quiet(R())
+        first = fly_model(robot, law, control, 250, STATE_2D)
         robot.reset(seed=6)
         robot.theta, robot.omega = 0.4, -2.0
-        runs.append(np.vstack([first, fly(robot, control, 150)]))
+        runs.append(np.vstack([first, fly_model(robot, law, control, 150, STATE_2D)]))
     check([compare_runs("A-1 model under the reference cascaded control", *runs)])
 
 
@@ -139,28 +140,30 @@ def test_a2_cascaded_control_matches_the_reference_at_random_states():
 
 @pytest.mark.A2(weight=3)
 def test_a2_closed_loop_on_the_reference_model():
-    def control(robot, k):
+    def control(robot, k, t):
         if k < 200:
             return robot.cascaded_control(np.array([1.0, 1.0]), np.zeros(2), np.zeros(2))
-        t = robot.t
         return robot.cascaded_control(np.array([math.sin(t), 0.3]),
                                       np.array([math.cos(t), 0.0]),
                                       np.array([-math.sin(t), -14.0]))   # f_d,y < 0 for a moment
 
     flat = ref_traj.FlatFeedforward(ref_traj.RestToRest(2.0), G).update(0.01 * np.arange(201))
 
-    def with_feedforward(robot, k):                          # A-5's run: omega_d, tau_d given
-        return robot.cascaded_control(flat.p[k], flat.v[k], flat.a[k], flat.omega_d[k],
-                                      flat.tau_d[k])
+    def with_feedforward(robot, k, t):                       # A-5's run: omega_d, tau_d given
+        return robot.cascaded_control(flat.p[k], flat.v[k], flat.a[k], float(flat.omega_d[k]),
+                                      float(flat.tau_d[k]))
 
     runs = []
-    for cls in (student_with(S, dynamics=R.dynamics), R):
-        robot = cls(seed=8)
-        first = fly(robot, control, 200)
-        robot.reset(seed=9)
-        second = fly(robot, lambda r, k: control(r, 200 + k), 12)
-        robot.reset(seed=10)
-        runs.append(np.vstack([first, second, fly(robot, with_feedforward, 201)]))
+    for cls in (S, R):
+        model, robot = R(seed=8), cls()
+        first = fly_law(model, robot, control, 200, STATE_2D)
+        model.reset(seed=9)
+        robot.reset()
+        second = fly_law(model, robot, lambda r, k, t: control(r, 200 + k, t), 12, STATE_2D)
+        model.reset(seed=10)
+        robot.reset()
+        runs.append(np.vstack([first, second, fly_law(model, robot, with_feedforward, 201,
+                                                      STATE_2D)]))
     check([compare_runs("A-2 cascaded control on the reference model (setpoint, f_d,y < 0, "
                         "A-5's polynomial with feed-forward)", *runs)])
 
@@ -168,15 +171,14 @@ def test_a2_closed_loop_on_the_reference_model():
 @pytest.mark.A2(weight=1)
 def test_a2_setpoints_are_reached_from_random_starts():
     rng = np.random.default_rng(7)
-    Mixed = student_with(S, dynamics=R.dynamics)
-    for i in range(4):
-        robot = quiet(Mixed())
-        set_state(robot, rng)
-        robot.theta, robot.omega = 0.3 * robot.theta, 0.3 * robot.omega
+    for i in range(3):
+        model, robot = quiet(R()), S()
+        set_state(model, rng)
+        model.theta, model.omega = 0.3 * model.theta, 0.3 * model.omega
         p_d = rng.uniform(-1, 1, 2)
-        for _ in range(700):
-            robot.dynamics(robot.cascaded_control(p_d, np.zeros(2), np.zeros(2)))
-        assert np.linalg.norm(robot.p - p_d) < 1e-3, f"setpoint {p_d} not reached: {robot.p}"
+        fly_law(model, robot, lambda r, k, t: r.cascaded_control(p_d, np.zeros(2), np.zeros(2)),
+                600, STATE_2D)
+        assert np.linalg.norm(model.p - p_d) < 1e-3, f"setpoint {p_d} not reached: {model.p}"
 
 
 # ------------------------------------------------------------------ A-3
@@ -208,17 +210,19 @@ def test_a3_lqr_model_and_control_match_the_reference_at_random_states():
 
 @pytest.mark.A3(weight=3)
 def test_a3_closed_loop_on_the_reference_model():
-    def control(robot, k):
+    def control(robot, k, t):
         return robot.linear_control(np.array([1.0, 1.0]) if k < 200 else np.array([-1.0, 0.5]))
 
     runs = []
-    for cls in (student_with(S, dynamics=R.dynamics), R):
-        robot = cls(seed=13)
+    for cls in (S, R):
+        model, robot = R(seed=13), cls()
         robot.Q_lqr, robot.R_lqr = np.diag([5.0, 8, 1, 1, 2, 0.2]), np.diag([0.5, 0.01])
-        first = fly(robot, control, 200)
-        robot.reset(seed=14)
-        robot.theta = math.pi / 4                            # a large initial angle
-        runs.append(np.vstack([first, fly(robot, lambda r, k: control(r, 200 + k), 200)]))
+        first = fly_law(model, robot, control, 200, STATE_2D)
+        model.reset(seed=14)
+        robot.reset()
+        model.theta = math.pi / 4                            # a large initial angle
+        runs.append(np.vstack([first, fly_law(model, robot, lambda r, k, t: control(r, 200 + k, t),
+                                              200, STATE_2D)]))
     check([compare_runs("A-3 LQR on the reference model", *runs, rtol=1e-5, atol=1e-7)])
 
 

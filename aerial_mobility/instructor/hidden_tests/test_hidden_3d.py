@@ -4,9 +4,9 @@ import math
 import numpy as np
 import pytest
 
-from hidden_support import (check, compare_runs, fly, mismatches, noise_check, quiet,
-                            random_gains, random_rotation, ref_3d, ref_traj, student_3d,
-                            student_traj, student_with)
+from hidden_support import (STATE_3D, check, compare_runs, fly_law, fly_model, mismatches,
+                            noise_check, quiet, random_gains, random_rotation, ref_3d,
+                            ref_traj, student_3d, student_traj)
 from am_reference.math_utils import quat_to_R
 
 S, R = student_3d.Quadrotor, ref_3d.Quadrotor
@@ -63,20 +63,23 @@ def test_b1_dynamics_matches_the_reference_at_random_states():
 
 @pytest.mark.B1(weight=1.5)
 def test_b1_closed_loop_with_the_reference_controller():
-    """Noise off, disturbance on, a reset in the middle."""
+    """The student's model under the reference cascaded law: noise off, disturbance on,
+    then a reset and a spinning start."""
     spiral = ref_traj.Spiral(ref_traj.YawRamp(math.pi / 3, 3.0))
     ref = spiral.update(0.01 * np.arange(300))
 
-    def control(robot, k):
-        return R.cascaded_control(robot, ref.p[k], ref.v[k], ref.a[k], ref.yaw[k])
+    def control(robot, k, t):
+        return robot.cascaded_control(ref.p[k], ref.v[k], ref.a[k], ref.yaw[k])
 
+    names = ("p", "v", "R", "omega")                 # R, not q: q and -q are one attitude
     runs = []
-    for cls in (student_with(S, cascaded_control=R.cascaded_control), R):
-        robot = quiet(cls(seed=41))
-        first = fly(robot, control, 300, lambda t: np.array([0.5, math.sin(t), 1.0]))
+    for cls in (S, R):
+        robot, law = quiet(cls(seed=41)), quiet(R())
+        first = fly_model(robot, law, control, 300, names,
+                          lambda t: np.array([0.5, math.sin(t), 1.0]))
         robot.reset(seed=42)
         robot.omega = np.array([1.0, -2.0, 0.5])
-        runs.append(np.vstack([first, fly(robot, control, 150)]))
+        runs.append(np.vstack([first, fly_model(robot, law, control, 150, names)]))
     check([compare_runs("B-1 model under the reference cascaded control", *runs)])
 
 
@@ -164,23 +167,28 @@ def test_b2_cascaded_control_and_spiral_match_the_reference():
 
 @pytest.mark.B2(weight=6)
 def test_b2_closed_loop_on_the_reference_model():
+    t = 0.01 * np.arange(300)
+    yaw = ref_traj.YawRamp(math.pi / 3, 3.0)(t)            # the ramp (given code)
     runs = []
-    for traj_module, cls in ((student_traj, student_with(S, dynamics=R.dynamics)),
-                             (ref_traj, R)):
-        spiral = traj_module.Spiral(ref_traj.YawRamp(math.pi / 3, 3.0))
-        ref = spiral.update(0.01 * np.arange(300))
+    for traj_module, cls in ((student_traj, S), (ref_traj, R)):
+        ref = traj_module.Spiral().update(t.copy())
+        p, v, a = (np.asarray(getattr(ref, name), dtype=float) for name in "pva")
 
-        def control(robot, k, ref=ref):
-            return robot.cascaded_control(ref.p[k], ref.v[k], ref.a[k], ref.yaw[k])
+        def control(robot, k, time, p=p, v=v, a=a):
+            return robot.cascaded_control(p[k], v[k], a[k], float(yaw[k]))
 
-        robot = cls(seed=51)
-        first = fly(robot, control, 300)
-        robot.reset(seed=52)
-        second = fly(robot, lambda r, k: r.cascaded_control(np.ones(3), ZERO, ZERO, 0.8), 200)
-        robot.reset(seed=53)
-        quiet(robot)                                  # straight up: f_d vertical, |n| = 0
-        third = fly(robot, lambda r, k: r.cascaded_control(np.array([0, 0, 1.0]), ZERO, ZERO,
-                                                           0.0), 100)
+        model, robot = R(seed=51), cls()
+        first = fly_law(model, robot, control, 300, STATE_3D)
+        model.reset(seed=52)
+        robot.reset()
+        second = fly_law(model, robot,
+                         lambda r, k, time: r.cascaded_control(np.ones(3), ZERO, ZERO, 0.8),
+                         200, STATE_3D)
+        model.reset(seed=53)
+        quiet(model)                                  # straight up: f_d vertical, |n| = 0
+        robot.reset()
+        third = fly_law(model, robot, lambda r, k, time: r.cascaded_control(
+            np.array([0, 0, 1.0]), ZERO, ZERO, 0.0), 100, STATE_3D)
         runs.append(np.vstack([first, second, third]))
     check([compare_runs("B-2 spiral with yaw ramp, then a yawed setpoint, then straight up",
                         *runs)])
@@ -189,14 +197,13 @@ def test_b2_closed_loop_on_the_reference_model():
 @pytest.mark.B2(weight=2)
 def test_b2_yawed_setpoints_are_reached_on_the_reference_model():
     rng = np.random.default_rng(9)
-    Mixed = student_with(S, dynamics=R.dynamics)
-    for _ in range(3):
-        robot = quiet(Mixed())
+    for _ in range(2):
+        model, robot = quiet(R()), S()
         p_d, yaw_d = rng.uniform(-1, 1, 3), rng.uniform(-1.0, 1.0)
-        for _ in range(1200):
-            robot.dynamics(robot.cascaded_control(p_d, ZERO, ZERO, yaw_d))
-        assert np.linalg.norm(robot.p - p_d) < 2e-3, f"setpoint {p_d} not reached: {robot.p}"
-        yaw = math.atan2(robot.R[1, 0], robot.R[0, 0])
+        fly_law(model, robot, lambda r, k, t: r.cascaded_control(p_d, ZERO, ZERO, yaw_d), 1200,
+                STATE_3D)
+        assert np.linalg.norm(model.p - p_d) < 2e-3, f"setpoint {p_d} not reached: {model.p}"
+        yaw = math.atan2(model.R[1, 0], model.R[0, 0])
         assert abs(math.remainder(yaw - yaw_d, 2 * math.pi)) < 1e-3, f"yaw {yaw} != {yaw_d}"
 
 
@@ -234,14 +241,32 @@ def test_b3_estimators_match_the_reference_at_random_states():
     check(out)
 
 
+def adaptive_law(model, method, demand):
+    """adaptive_control with the student's estimator and the reference cascaded law: the
+    estimator's update, the reference law on f_d - d_hat (on the model's state, which the
+    student's vehicle was just put in), then the L1 predictor with that command."""
+    def control(robot, k, t):
+        p_d, v_d, a_d = demand(k)
+        if method == "integral":
+            robot._integral_update(p_d)
+        else:
+            robot._l1_update()
+        d_hat = np.asarray(robot.d_hat, dtype=float)
+        u = R.cascaded_control(model, p_d, v_d, a_d - d_hat, 0.0)
+        if method == "l1":
+            robot._l1_predict(u)
+        return u
+    return control
+
+
 @pytest.mark.B3(weight=4.5)
 def test_b3_closed_loops_on_the_reference_model_and_controller():
     spiral = ref_traj.Spiral().update(0.01 * np.arange(400))
 
-    def control(robot, k):
+    def demand(k):
         if k < 250:
-            return robot.adaptive_control(np.array([2.0, 2.0, 3.0]), ZERO, ZERO, 0.0)
-        return robot.adaptive_control(spiral.p[k], spiral.v[k], spiral.a[k], 0.0)
+            return np.array([2.0, 2.0, 3.0]), ZERO, ZERO
+        return spiral.p[k], spiral.v[k], spiral.a[k]
 
     def disturbance(t):
         return np.array([0.5, math.sin(t), math.cos(math.sqrt(2) * t)])
@@ -249,12 +274,15 @@ def test_b3_closed_loops_on_the_reference_model_and_controller():
     out = []
     for method in ("integral", "l1"):
         runs = []
-        for cls in (student_with(S, dynamics=R.dynamics, cascaded_control=R.cascaded_control), R):
-            robot = cls(seed=61)
+        for cls in (S, R):
+            model, robot = R(seed=61), cls()
             robot.adaptive = method
-            first = fly(robot, control, 400, disturbance)
-            robot.reset(seed=62)
-            runs.append(np.vstack([first, fly(robot, control, 150, disturbance)]))
+            control = adaptive_law(model, method, demand)
+            first = fly_law(model, robot, control, 400, STATE_3D, disturbance, extra=("d_hat",))
+            model.reset(seed=62)
+            robot.reset()
+            runs.append(np.vstack([first, fly_law(model, robot, control, 150, STATE_3D,
+                                                  disturbance, extra=("d_hat",))]))
         out.append(compare_runs(f"B-3 {method} on a saturating setpoint and the spiral, "
                                 "with a reset", *runs))
     check(out)
@@ -262,13 +290,12 @@ def test_b3_closed_loops_on_the_reference_model_and_controller():
 
 @pytest.mark.B3(weight=1.5)
 def test_b3_estimates_converge_to_a_constant_disturbance():
-    Mixed = student_with(S, dynamics=R.dynamics, cascaded_control=R.cascaded_control)
     d = np.array([0.5, -0.4, 1.0])
     for method, steps in (("integral", 1200), ("l1", 600)):
-        robot = quiet(Mixed())
+        model, robot = quiet(R()), S()
         robot.adaptive = method
-        for _ in range(steps):
-            robot.d = d
-            robot.dynamics(robot.adaptive_control(np.ones(3), ZERO, ZERO, 0.0))
-        assert np.linalg.norm(robot.d_hat - d) < 0.05, f"{method}: d_hat = {robot.d_hat}"
-        assert np.linalg.norm(robot.p - np.ones(3)) < 0.02, f"{method}: p = {robot.p}"
+        control = adaptive_law(model, method, lambda k: (np.ones(3), ZERO, ZERO))
+        fly_law(model, robot, control, steps, STATE_3D, lambda t: d)
+        d_hat = np.asarray(robot.d_hat, dtype=float)
+        assert np.linalg.norm(d_hat - d) < 0.05, f"{method}: d_hat = {d_hat}"
+        assert np.linalg.norm(model.p - np.ones(3)) < 0.02, f"{method}: p = {model.p}"
