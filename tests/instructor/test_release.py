@@ -162,3 +162,28 @@ def test_release_refuses_a_non_empty_outdir_and_unbalanced_markers(tmp_path):
                                                   r"# BEGIN SOLUTION"):
         release.write_release(tmp_path / "never", root=broken)
     assert not (tmp_path / "never").exists()
+
+
+def test_check_prints_one_line_per_problem_and_exits_0(student):
+    """`python -m aerial_mobility.check`: "not started" in the release, points when done,
+    exit 0 whatever the score; a problem that does not exist is a usage error."""
+    out, _ = student
+    env = dict(os.environ, PYTHONPATH=str(out), MPLBACKEND="Agg")
+    proc = subprocess.run([sys.executable, "-m", "aerial_mobility.check", "A-2", "b3"], cwd=out,
+                          capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.strip().splitlines()
+    assert lines[1:] == ["A-2  not started (complete Quadrotor_2D.cascaded_control in "
+                         "aerial_mobility/quadrotor_2d.py)",
+                         "B-3  not started (complete Quadrotor._integral_update in "
+                         "aerial_mobility/quadrotor.py, Quadrotor._l1_update in "
+                         "aerial_mobility/quadrotor.py, Quadrotor._l1_predict in "
+                         "aerial_mobility/quadrotor.py)"]
+    proc = subprocess.run([sys.executable, "-m", "aerial_mobility.check", "A-4"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300,
+                          env=dict(os.environ, MPLBACKEND="Agg"))
+    assert proc.returncode == 0 and proc.stdout.strip().splitlines()[1:] == [
+        "A-4  3 / 3  all 3 public tests pass"], proc.stdout + proc.stderr
+    proc = subprocess.run([sys.executable, "-m", "aerial_mobility.check", "C-9"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "no problem 'C-9'" in proc.stderr
