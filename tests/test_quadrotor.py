@@ -75,7 +75,7 @@ def test_b1_one_step_from_tabulated_states():
                    where=f" (tabulated state {k})")
 
 
-@pytest.mark.B1(weight=1.5)
+@pytest.mark.B1(weight=1.5, timeout=120)
 def test_b1_noise_enters_the_velocities_with_the_assignments_statistics():
     """Noise on (sigma_t = 0.4, sigma_r = 0.15 here, seeded): 1200 single steps from 8
     tabulated states. p, q and R must be the noise-free values; v and omega the noise-free
@@ -272,7 +272,7 @@ def test_b3_integral_estimator_along_a_reference_run():
                    estimator_steps(robot, data, "integral"), rtol=1e-7, atol=1e-10)
 
 
-@pytest.mark.B3(weight=1.75)
+@pytest.mark.B3(weight=1.75, timeout=120)
 def test_b3_l1_estimator_along_a_reference_run():
     """_l1_update, then _l1_predict(u) with the command u of the step, along a reference
     run (rotors saturated at the start; A_s = -1.5, lpf_alpha = 0.4); reset() after 300

@@ -66,7 +66,7 @@ def test_a1_closed_loop_with_the_reference_controller():
     check([compare_runs("A-1 model under the reference cascaded control", *runs)])
 
 
-@pytest.mark.A1(weight=3.75)
+@pytest.mark.A1(weight=3.75, timeout=300)
 def test_a1_noise_statistics_at_random_states():
     """Noise on, other sigmas and seeds: p, theta, u as the noise-free reference; v and
     omega the reference plus independent normal noise of standard deviation dt sigma."""
@@ -168,7 +168,7 @@ def test_a2_closed_loop_on_the_reference_model():
                         "A-5's polynomial with feed-forward)", *runs)])
 
 
-@pytest.mark.A2(weight=1)
+@pytest.mark.A2(weight=1, timeout=300)
 def test_a2_setpoints_are_reached_from_random_starts():
     rng = np.random.default_rng(7)
     for i in range(3):
@@ -186,7 +186,7 @@ def random_weights(rng):
     return (np.diag(rng.uniform(0.5, 20, 6)), np.diag(rng.uniform(0.01, 2, 2)))
 
 
-@pytest.mark.A3(weight=3)
+@pytest.mark.A3(weight=3, timeout=300)
 def test_a3_lqr_model_and_control_match_the_reference_at_random_states():
     rng = np.random.default_rng(303)
     out = []
@@ -208,7 +208,7 @@ def test_a3_lqr_model_and_control_match_the_reference_at_random_states():
     check(out)
 
 
-@pytest.mark.A3(weight=3)
+@pytest.mark.A3(weight=3, timeout=120)
 def test_a3_closed_loop_on_the_reference_model():
     def control(robot, k, t):
         return robot.linear_control(np.array([1.0, 1.0]) if k < 200 else np.array([-1.0, 0.5]))

@@ -61,7 +61,7 @@ def test_b1_dynamics_matches_the_reference_at_random_states():
     check(out)
 
 
-@pytest.mark.B1(weight=1.5)
+@pytest.mark.B1(weight=1.5, timeout=120)
 def test_b1_closed_loop_with_the_reference_controller():
     """The student's model under the reference cascaded law: noise off, disturbance on,
     then a reset and a spinning start."""
@@ -83,7 +83,7 @@ def test_b1_closed_loop_with_the_reference_controller():
     check([compare_runs("B-1 model under the reference cascaded control", *runs)])
 
 
-@pytest.mark.B1(weight=6)
+@pytest.mark.B1(weight=6, timeout=300)
 def test_b1_noise_statistics_at_random_states():
     """Noise on, other sigmas and seeds, a disturbance: p, q, u as the noise-free
     reference; v and omega the reference plus independent normal noise of standard
@@ -165,7 +165,7 @@ def test_b2_cascaded_control_and_spiral_match_the_reference():
     check(out)
 
 
-@pytest.mark.B2(weight=6)
+@pytest.mark.B2(weight=6, timeout=120)
 def test_b2_closed_loop_on_the_reference_model():
     t = 0.01 * np.arange(300)
     yaw = ref_traj.YawRamp(math.pi / 3, 3.0)(t)            # the ramp (given code)
@@ -194,7 +194,7 @@ def test_b2_closed_loop_on_the_reference_model():
                         *runs)])
 
 
-@pytest.mark.B2(weight=2)
+@pytest.mark.B2(weight=2, timeout=300)
 def test_b2_yawed_setpoints_are_reached_on_the_reference_model():
     rng = np.random.default_rng(9)
     for _ in range(2):
@@ -259,7 +259,7 @@ def adaptive_law(model, method, demand):
     return control
 
 
-@pytest.mark.B3(weight=4.5)
+@pytest.mark.B3(weight=4.5, timeout=300)
 def test_b3_closed_loops_on_the_reference_model_and_controller():
     spiral = ref_traj.Spiral().update(0.01 * np.arange(400))
 
@@ -288,7 +288,7 @@ def test_b3_closed_loops_on_the_reference_model_and_controller():
     check(out)
 
 
-@pytest.mark.B3(weight=1.5)
+@pytest.mark.B3(weight=1.5, timeout=300)
 def test_b3_estimates_converge_to_a_constant_disturbance():
     d = np.array([0.5, -0.4, 1.0])
     for method, steps in (("integral", 1200), ("l1", 600)):
