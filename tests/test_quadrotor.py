@@ -96,7 +96,8 @@ def test_b1_noise_enters_the_velocities_with_the_assignments_statistics():
                 check_call("Quadrotor.dynamics", dict(**state(x), d=d, u=u, noise="on"),
                            [("u (clipped, stored)", robot.u, data["step_applied"][i]),
                             ("p (no noise on p)", robot.p, want[0:3]),
-                            ("q (no noise on q)", same_sign(robot.q, want[6:10]), want[6:10])],
+                            ("q (no noise on q)", same_sign(robot.q, want[6:10]), want[6:10]),
+                            ("R (= R(q))", robot.R, quat_to_R(want[6:10]))],
                            where=f" (tabulated state {i})")
             residuals.append(np.r_[v - want[3:6], omega - want[10:13]])
             origin.append(i)

@@ -85,7 +85,7 @@ def test_b1_closed_loop_with_the_reference_controller():
 
 @pytest.mark.B1(weight=6, timeout=300)
 def test_b1_noise_statistics_at_random_states():
-    """Noise on, other sigmas and seeds, a disturbance: p, q, u as the noise-free
+    """Noise on, other sigmas and seeds, a disturbance: p, q, R, u as the noise-free
     reference; v and omega the reference plus independent normal noise of standard
     deviation dt sigma."""
     rng = np.random.default_rng(222)
@@ -108,7 +108,8 @@ def test_b1_noise_statistics_at_random_states():
 
     def split(robot):
         q = np.asarray(robot.q, dtype=float)
-        return (np.r_[robot.p, q * np.sign(q[0]), robot.u], np.r_[robot.v, robot.omega])
+        return (np.r_[robot.p, q * np.sign(q[0]), np.ravel(robot.R), robot.u],
+                np.r_[robot.v, robot.omega])
     noise_check("Quadrotor.dynamics", make, R, put, states, inputs, 250,
                 (0.01 * sigma_t,) * 3 + (0.01 * sigma_r,) * 3,
                 ("v[0]", "v[1]", "v[2]", "omega[0]", "omega[1]", "omega[2]"), split)
