@@ -439,7 +439,7 @@ def main(argv=None):
     parser.add_argument("--own", action="store_true",
                         help="grade only the entries written from first principles (OWN)")
     parser.add_argument("--markdown", metavar="PATH", help="also write the table as Markdown")
-    parser.add_argument("--as-root", action="store_true", help="passed on to the grader")
+    parser.add_argument("--unisolated", action="store_true", help="passed on to the grader")
     args = parser.parse_args(argv)
     names = {m.name for m in CATALOGUE}
     unknown = sorted(set(args.only or ()) - names)
@@ -448,7 +448,7 @@ def main(argv=None):
         return 2
     pool = OWN if args.own else CATALOGUE
     entries = [m for m in pool if not args.only or m.name in args.only]
-    options = {"as_root": args.as_root}
+    options = {"unisolated": args.unisolated}
     try:
         with tempfile.TemporaryDirectory(prefix="am_solution_") as tmp:
             base = grade.grade(apply(Mutation("solution", "", "", "", ()), Path(tmp)),
