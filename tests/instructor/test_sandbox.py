@@ -224,27 +224,10 @@ def test_the_protocol_carries_values_only():
             codec.decode(bad)
 
 
-# Graded tests that a trivial answer passes today (test content, owned by the graded tests'
-# authors, issue 17): each is a defect to fix there, then to remove from this list. The test
-# below fails on any pass NOT listed, so a new weakness cannot slip in.
-KNOWN_NO_WORK_PASSES = {
-    "nan": {
-        "tests/test_trajectories.py::test_each_derivative_is_the_derivative_of_the_one_before[figure8]",
-        "tests/test_trajectories.py::test_each_derivative_is_the_derivative_of_the_one_before[poly2]",
-        "tests/test_trajectories.py::test_each_derivative_is_the_derivative_of_the_one_before[poly2pi]",
-        "tests/test_trajectories.py::test_each_derivative_is_the_derivative_of_the_one_before[spiral]",
-        "tests/test_trajectories.py::test_flatness_is_consistent_with_the_angle_it_implies",
-        "tests/test_errors.py::test_planar_dynamics_stores_the_clipped_u",
-        "tests/test_errors.py::test_random_rotor_inputs_keep_the_quaternion_unit_and_u_clipped",
-        "tests/test_quadrotor_2d.py::test_dynamics_clips_and_stores_u",
-        "tests/test_quadrotor_2d.py::test_same_seed_same_noise_and_reset",
-    },
-    "zeros": {
-        "tests/test_trajectories.py::test_each_derivative_is_the_derivative_of_the_one_before[spiral]",
-    },
-    "unchanged": set(),
-    "skip": set(),
-}
+# Graded tests that a trivial answer passes (test content, owned by the graded tests'
+# authors, issue 17): none since issue 17 (tabulated values, finite and moving trajectories,
+# consistency-only checks ungraded). The test below fails on any pass NOT listed.
+KNOWN_NO_WORK_PASSES = {"nan": set(), "zeros": set(), "unchanged": set(), "skip": set()}
 
 
 def test_no_points_for_no_work():
