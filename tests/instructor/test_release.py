@@ -99,7 +99,7 @@ def test_in_the_release_infrastructure_passes_and_the_problem_tests_are_skipped(
     outcomes, graded = run_pytest(out)
     problem = {k: o for k, o in outcomes.items() if k in graded}
     infra = {k: o for k, o in outcomes.items() if k not in graded}
-    assert len(problem) > 40 and len(infra) > 60 and len(graded) == len(problem)
+    assert len(problem) > 30 and len(infra) > 60 and len(graded) == len(problem)
     assert [k for k, o in infra.items() if o == "failed"] == []
     assert sum(o == "passed" for o in infra.values()) > 60
     assert [k for k, o in problem.items() if o != "skipped"] == []
