@@ -117,8 +117,8 @@ def test_failing_stub_tests_say_which_problem(student):
 
 
 def grade_options():
-    """As root here, the unprivileged user may not reach this Python: then grade as root."""
-    return [] if os.geteuid() != 0 or grade.unprivileged_python_works() else ["--as-root"]
+    """As root the student's code is always isolated; otherwise say it may run unisolated."""
+    return [] if os.geteuid() == 0 else ["--unisolated"]
 
 
 def test_grade_command_on_the_release_prints_the_table_reasons_and_json(student, tmp_path):
