@@ -91,17 +91,18 @@ def test_a_missing_stub_is_one_line_with_problem_function_and_place(student):
     assert "raise NotImplementedError('Problem A-2" in stub_line
 
 
-def test_in_the_release_infrastructure_passes_and_exactly_the_problem_tests_fail(student):
-    """Graded tests fail (stubs); the others pass, or are skipped when they need a problem
-    not implemented yet (or Chromium): never a failure, with or without Chromium."""
+def test_in_the_release_infrastructure_passes_and_the_problem_tests_are_skipped(student):
+    """Graded tests of problems not started are skipped (one line per problem); the others
+    pass, or are skipped when they need a problem not implemented yet (or Chromium): never
+    a failure, with or without Chromium."""
     out, _ = student
     outcomes, graded = run_pytest(out)
     problem = {k: o for k, o in outcomes.items() if k in graded}
     infra = {k: o for k, o in outcomes.items() if k not in graded}
-    assert len(problem) > 40 and len(infra) > 60 and len(graded) == len(problem)
+    assert len(problem) > 30 and len(infra) > 60 and len(graded) == len(problem)
     assert [k for k, o in infra.items() if o == "failed"] == []
     assert sum(o == "passed" for o in infra.values()) > 60
-    assert [k for k, o in problem.items() if o != "failed"] == []
+    assert [k for k, o in problem.items() if o != "skipped"] == []
 
 
 def test_failing_stub_tests_say_which_problem(student):
@@ -110,12 +111,14 @@ def test_failing_stub_tests_say_which_problem(student):
                            "-m", "A2", "tests/test_quadrotor_2d.py"], cwd=out,
                           capture_output=True, text=True,
                           env=dict(os.environ, PYTHONPATH=str(out), MPLBACKEND="Agg"))
-    assert "Problem A-2 not implemented yet (complete Quadrotor_2D.cascaded_control" in proc.stdout
+    assert ("Problem A-2: not started, its 4 tests skipped (complete "
+            "Quadrotor_2D.cascaded_control in aerial_mobility/quadrotor_2d.py)") in proc.stdout
+    assert "failed" not in proc.stdout
 
 
 def grade_options():
-    """As root here, the unprivileged user may not reach this Python: then grade as root."""
-    return [] if os.geteuid() != 0 or grade.unprivileged_python_works() else ["--as-root"]
+    """As root the student's code is always isolated; otherwise say it may run unisolated."""
+    return [] if os.geteuid() == 0 else ["--unisolated"]
 
 
 def test_grade_command_on_the_release_prints_the_table_reasons_and_json(student, tmp_path):
@@ -126,7 +129,7 @@ def test_grade_command_on_the_release_prints_the_table_reasons_and_json(student,
                           capture_output=True, text=True, cwd=ROOT, timeout=900)
     assert proc.returncode == 0, proc.stderr
     assert "0.0 / 100" in proc.stdout and "public tests only" in proc.stdout
-    assert "A-2: 2 not passed" in proc.stdout
+    assert "A-2: 4 not passed" in proc.stdout
     assert "Problem A-2 not implemented yet (complete Quadrotor_2D.cascaded_control" in proc.stdout
     data = json.loads(report.read_text())
     assert data["total"] == 0 and data["max_total"] == 100 and data["hidden"] is False
@@ -159,3 +162,28 @@ def test_release_refuses_a_non_empty_outdir_and_unbalanced_markers(tmp_path):
                                                   r"# BEGIN SOLUTION"):
         release.write_release(tmp_path / "never", root=broken)
     assert not (tmp_path / "never").exists()
+
+
+def test_check_prints_one_line_per_problem_and_exits_0(student):
+    """`python -m aerial_mobility.check`: "not started" in the release, points when done,
+    exit 0 whatever the score; a problem that does not exist is a usage error."""
+    out, _ = student
+    env = dict(os.environ, PYTHONPATH=str(out), MPLBACKEND="Agg")
+    proc = subprocess.run([sys.executable, "-m", "aerial_mobility.check", "A-2", "b3"], cwd=out,
+                          capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.strip().splitlines()
+    assert lines[1:] == ["A-2  not started (complete Quadrotor_2D.cascaded_control in "
+                         "aerial_mobility/quadrotor_2d.py)",
+                         "B-3  not started (complete Quadrotor._integral_update in "
+                         "aerial_mobility/quadrotor.py, Quadrotor._l1_update in "
+                         "aerial_mobility/quadrotor.py, Quadrotor._l1_predict in "
+                         "aerial_mobility/quadrotor.py)"]
+    proc = subprocess.run([sys.executable, "-m", "aerial_mobility.check", "A-4"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300,
+                          env=dict(os.environ, MPLBACKEND="Agg"))
+    assert proc.returncode == 0 and proc.stdout.strip().splitlines()[1:] == [
+        "A-4  3 / 3  all 3 public tests pass"], proc.stdout + proc.stderr
+    proc = subprocess.run([sys.executable, "-m", "aerial_mobility.check", "C-9"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "no problem 'C-9'" in proc.stderr

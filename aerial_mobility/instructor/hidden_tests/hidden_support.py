@@ -77,6 +77,34 @@ def fly(robot, control, n, disturbance=None):
     return np.array(log)
 
 
+def noise_check(label, make_student, make_reference, put_state, states, inputs, per_state,
+                sigmas, names, split):
+    """One-step noise statistics of the student's model (see tests/feedback.py): from each
+    state, ``per_state`` noisy steps of the student's vehicle against the noise-free step
+    of the reference. ``split(robot)`` -> (exact part, noisy part) of the state after a
+    step; the exact part (p, attitude, u) must equal the reference, the noisy part must be
+    the reference plus independent normal noise of standard deviation ``sigmas``."""
+    from feedback import noise_statistics
+    robot = make_student()
+    residuals, origin = [], []
+    for i, (x, u) in enumerate(zip(states, inputs)):
+        ref = quiet(make_reference())
+        put_state(ref, x)
+        ref.dynamics(np.array(u))
+        want_exact, want_noisy = split(ref)
+        for n in range(per_state):
+            put_state(robot, x)
+            robot.dynamics(np.array(u))
+            got_exact, got_noisy = split(robot)
+            if n == 0:
+                check([mismatches(f"{label}, noise on (state {i}): p, attitude and u", got_exact,
+                                  want_exact)])
+            residuals.append(np.asarray(got_noisy, dtype=float) - want_noisy)
+            origin.append(i)
+    at, why = noise_statistics(np.array(residuals), np.array(origin), names, sigmas)
+    assert not why, f"{label}, noise on{f' (state {at})' if at is not None else ''}: {why}"
+
+
 def compare_runs(label, got, want, rtol=LOOP_RTOL, atol=LOOP_ATOL):
     """'' when two logs agree, else the first step where they part."""
     if got.shape != want.shape:
@@ -86,3 +114,69 @@ def compare_runs(label, got, want, rtol=LOOP_RTOL, atol=LOOP_ATOL):
         return ""
     k = int(np.argmax(bad.any(axis=1)))
     return f"{label}: the run departs from the reference at step {k + 1} of {len(got)}"
+
+
+# Closed loops without callbacks: under the grader the student's objects live in another
+# process, so instead of mixing classes the two halves of a loop run on two vehicles whose
+# state is copied each step (the same numbers as one mixed vehicle, far fewer round trips).
+STATE_2D = ("p", "v", "theta", "omega")
+STATE_3D = ("p", "v", "q", "R", "omega")
+
+
+def read_state(robot, names):
+    """``{name: value}`` of ``robot`` (plain floats and fresh arrays)."""
+    out = {}
+    for name in names:
+        value = getattr(robot, name)
+        out[name] = np.array(value, dtype=float) if np.ndim(value) else float(value)
+    return out
+
+
+def put_state(robot, state):
+    for name, value in state.items():
+        setattr(robot, name, value.copy() if isinstance(value, np.ndarray) else value)
+
+
+def flatten(state, names):
+    return np.concatenate([np.ravel(state[name]) for name in names])
+
+
+def fly_model(student, law_vehicle, control, n, names, disturbance=None, t0=0.0):
+    """The student's model under a reference law: each step ``law_vehicle`` (a reference
+    instance with the law's settings) is put in the student's state and answers
+    ``control(law_vehicle, k, t)``; the student's ``dynamics`` applies it. The log holds the
+    student's state (and u) after each step."""
+    names = tuple(names)
+    state = read_state(student, names)
+    log = []
+    for k in range(n):
+        t = t0 + 0.01 * k
+        put_state(law_vehicle, state)
+        if disturbance is not None:
+            law_vehicle.d = disturbance(t)
+            student.d = disturbance(t)
+        u = control(law_vehicle, k, t)
+        student.dynamics(np.asarray(u, dtype=float))
+        state = read_state(student, names + ("u",))
+        log.append(flatten(state, names + ("u",)))
+        state.pop("u")
+    return np.array(log)
+
+
+def fly_law(model, student, control, n, names, disturbance=None, extra=()):
+    """A law of the student's on the reference model: each step the student's vehicle is put
+    in the state of ``model`` (a reference instance; its last applied ``u`` too) and answers
+    ``control(student, k, t)``; the model's ``dynamics`` applies it. The log holds the
+    model's state, the command and ``extra`` attributes of the student's vehicle."""
+    names = tuple(names)
+    log = []
+    for k in range(n):
+        t = float(model.t)
+        if disturbance is not None:
+            model.d = disturbance(t)
+        put_state(student, read_state(model, names + ("u",)))
+        u = np.asarray(control(student, k, t), dtype=float)
+        more = [np.ravel(np.asarray(getattr(student, name), dtype=float)) for name in extra]
+        model.dynamics(u)
+        log.append(np.concatenate([flatten(read_state(model, names), names), u, *more]))
+    return np.array(log)
