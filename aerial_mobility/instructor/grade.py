@@ -467,6 +467,10 @@ def check_output_path(option, value):
 
 
 def main(argv=None):
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if "--class" in argv:                    # the whole class: classgrade.py
+        from . import classgrade
+        return classgrade.main(argv)
     parser = argparse.ArgumentParser(prog="python -m aerial_mobility.instructor.grade",
                                      description=__doc__.strip().splitlines()[0])
     parser.add_argument("submission", nargs="?", default=".",
