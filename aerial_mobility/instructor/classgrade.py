@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..course.files import atomic_path, atomic_write
-from . import grade
+from . import forkserver, grade
 from .points import POINTS, PUBLIC_POINTS
 
 ROOT = grade.ROOT
@@ -441,11 +441,15 @@ def _die_with_parent():
         libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)          # PR_SET_PDEATHSIG
 
 
-def worker_main(parent):
-    """A worker: one job (a JSON line) at a time on stdin, one reply line on stdout."""
+def worker_main(parent, python=None):
+    """A worker: one job (a JSON line) at a time on stdin, one reply line on stdout.
+
+    ``python``: the fork server's client, used for every Python the grade starts."""
     _die_with_parent()
     if os.getppid() != parent:
         return 0                                             # the class already ended
+    if python:
+        sys.executable = python
 
     def stop(signum, frame):
         raise KeyboardInterrupt(signal.Signals(signum).name)
@@ -473,8 +477,9 @@ class Pool:
     in a session of its own: killing the class's process group leaves them their SIGTERM
     (the parent-death signal), with which each stops its grade's processes first."""
 
-    def __init__(self, count, logs):
+    def __init__(self, count, logs, python=None):
         self.logs = logs
+        self.python = python
         self.selector = selectors.DefaultSelector()
         self.workers = [self._start(n) for n in range(count)]
 
@@ -484,7 +489,8 @@ class Pool:
             [str(ROOT)] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else [])))
         proc = subprocess.Popen(
             [sys.executable, "-m", "aerial_mobility.instructor.classgrade", "--worker",
-             str(os.getpid())], stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log,
+             str(os.getpid())] + ([self.python] if self.python else []),
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log,
             text=True, bufsize=1, cwd=ROOT, env=env, start_new_session=True)
         log.close()
         worker = {"number": number, "proc": proc, "job": None}
@@ -666,7 +672,8 @@ def _progress(done, count, sub, record):
 
 
 def grade_class(submissions, out, workers=None, hidden=None, force=False, user=None,
-                as_root=False, time_limit=DEFAULT_TIME_LIMIT, test_time_limit=None):
+                as_root=False, time_limit=DEFAULT_TIME_LIMIT, test_time_limit=None,
+                fork_server=True):
     """Grade every submission under ``submissions`` into ``out``; returns the records by id."""
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -701,7 +708,8 @@ def grade_class(submissions, out, workers=None, hidden=None, force=False, user=N
     write_grades(out, subs, records)
     by_id = {s.id: s for s in subs}
     if todo:
-        pool = Pool(min(workers, len(todo)), out / WORK)
+        server = forkserver.ForkServer() if fork_server else None
+        pool = Pool(min(workers, len(todo)), out / WORK, server and server.python)
         done_count = len(subs) - len(todo)
         try:
             queue = list(todo)
@@ -732,7 +740,11 @@ def grade_class(submissions, out, workers=None, hidden=None, force=False, user=N
         except BaseException:
             pool.close(terminate=True)
             raise
-        pool.close()
+        else:
+            pool.close()
+        finally:
+            if server is not None:
+                server.close()
     write_grades(out, subs, records)
     write_report(out, subs, records, submissions, hidden is not None)
     return subs, records
@@ -780,6 +792,8 @@ def main(argv=None):
                         help="seconds per submission (default %(default)g)")
     parser.add_argument("--test-time-limit", type=float, metavar="S",
                         help="at most S seconds per graded test")
+    parser.add_argument("--no-fork-server", dest="fork_server", action="store_false",
+                        help="start every Python afresh (slower; see forkserver.py)")
     args = parser.parse_args(argv)
     if args.workers < 1:
         parser.error("argument --workers: must be at least 1")
@@ -789,7 +803,7 @@ def main(argv=None):
     try:
         subs, records = grade_class(args.submissions, args.out, args.workers, args.hidden,
                                     args.force, args.user, args.as_root, args.time_limit,
-                                    args.test_time_limit)
+                                    args.test_time_limit, args.fork_server)
     except (ClassError, grade.GradeError) as exc:
         print(f"grade: error: {exc}", file=sys.stderr)
         return 2
@@ -809,5 +823,5 @@ def main(argv=None):
 
 if __name__ == "__main__":
     if sys.argv[1:2] == ["--worker"]:
-        sys.exit(worker_main(int(sys.argv[2])))
+        sys.exit(worker_main(int(sys.argv[2]), *sys.argv[3:4]))
     sys.exit(main())

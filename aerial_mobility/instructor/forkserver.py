@@ -1,0 +1,414 @@
+"""Python start-up paid once per class: a server that holds the heavy imports and forks.
+
+A class grade starts a few hundred Pythons (each graded pytest, and the scripts its tests
+run), and most of each one's cost is importing numpy, scipy, control, matplotlib, pytest
+and hypothesis. The server imports those once (and nothing of ``aerial_mobility``: no
+student's or instructor's code, no test) and forks a fresh process for every launch.
+
+A launch goes through a client, a small script the worker sets as ``sys.executable`` (so
+``[sys.executable, "-m", "pytest", ...]`` and a test's ``[sys.executable, "2d.py", ...]``
+both reach it). The client sends its arguments, environment and open descriptors over a
+Unix socket and waits; the server's *monitor* (a fork per launch) takes from the kernel,
+never from the client, who the client is (``SO_PEERCRED``), its working directory, umask,
+groups and resource limits (``/proc``, ``prlimit``), and refuses a client in another root
+or namespace (a chroot or a container: no way out of a jail). The *runner* (a fork of the
+monitor) becomes that process: the client's uid, gid, groups, limits, umask, directory,
+environment and descriptors, a path built as a fresh interpreter builds it (and its
+``sitecustomize``), default signal handlers; then it runs ``-m module``, ``-c code`` or a
+script as ``__main__``. The client relays signals to it and exits with its status; when
+the client dies (the grade killed its process group), the monitor kills the runner's
+process group; when the runner ends, whatever it left in its group is killed too.
+Anything else (other interpreter options, a server that is gone) makes the client
+``exec`` the real interpreter: a launch never fails for want of the server.
+"""
+import array
+import contextlib
+import json
+import os
+import resource
+import select
+import signal
+import socket
+import struct
+import sys
+import tempfile
+
+PRELOAD = ("numpy", "numpy.linalg", "numpy.random", "scipy", "scipy.linalg", "scipy.signal",
+           "scipy.integrate", "scipy.spatial.transform", "control", "matplotlib",
+           "matplotlib.pyplot", "matplotlib.figure", "matplotlib.font_manager", "pytest",
+           "_pytest.python", "_pytest.capture", "_pytest.junitxml", "hypothesis",
+           "hypothesis.strategies", "hypothesis.extra.numpy", "meshcat", "json", "argparse",
+           "subprocess", "tempfile", "shutil", "runpy")
+LIMITS = [getattr(resource, n) for n in ("RLIMIT_AS", "RLIMIT_CORE", "RLIMIT_CPU",
+                                         "RLIMIT_DATA", "RLIMIT_FSIZE", "RLIMIT_NOFILE",
+                                         "RLIMIT_NPROC", "RLIMIT_STACK") if hasattr(resource, n)]
+HEADER = struct.Struct("!I")
+MAX_REQUEST = 16 << 20
+MAX_FDS = 64
+
+CLIENT = '''#!{python} -S
+"""A Python launch served by the class grade's fork server (aerial_mobility/instructor/forkserver.py)."""
+import array, json, os, signal, socket, struct, sys
+SOCKET, PYTHON = {socket!r}, {python!r}
+args = sys.argv[1:]
+def real():
+    os.execv(PYTHON, [PYTHON] + args)
+if not (args[:2] == ["-m", "pytest"] or args[:1] == ["-c"] and len(args) > 1
+        or args and args[0].endswith(".py") and not args[0].startswith("-")):
+    real()
+try:
+    conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    conn.connect(SOCKET)
+except OSError:
+    real()
+fds = []
+for name in os.listdir("/proc/self/fd"):
+    fd = int(name)
+    if fd != conn.fileno():
+        try:
+            os.fstat(fd)
+            fds.append(fd)
+        except OSError:
+            pass
+body = json.dumps({{"argv": args, "env": dict(os.environ), "fds": fds}}).encode()
+try:
+    conn.sendmsg([struct.pack("!I", len(body)) + body],
+                 [(socket.SOL_SOCKET, socket.SCM_RIGHTS, array.array("i", fds))])
+    stream = conn.makefile("rb")
+    first = stream.readline().split()
+except OSError:
+    first = []
+if first[:1] != [b"pid"]:
+    conn.close()
+    real()                                       # refused before anything ran
+pid = int(first[1])
+def forward(signum, frame):
+    try:
+        os.kill(pid, signum)
+    except OSError:
+        pass
+for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP, signal.SIGQUIT, signal.SIGUSR1,
+            signal.SIGUSR2):
+    signal.signal(sig, forward)
+while True:
+    try:
+        line = stream.readline().split()
+        break
+    except InterruptedError:
+        continue
+status = int(line[1]) if line[:1] == [b"exit"] else 255 << 8
+if os.WIFSIGNALED(status):
+    signal.signal(os.WTERMSIG(status), signal.SIG_DFL)
+    os.kill(os.getpid(), os.WTERMSIG(status))
+os._exit(os.waitstatus_to_exitcode(status) if os.WIFEXITED(status) else 255)
+'''
+
+
+# ------------------------------------------------------------------ the server
+def _proc_status(pid, field):
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith(field + ":"):
+                return line.split(":", 1)[1].split()
+    return []
+
+
+def _same_world(pid):
+    """Is the client in this server's root and namespaces (not in a jail)?"""
+    try:
+        if os.readlink(f"/proc/{pid}/root") != "/":
+            return False
+        for ns in os.listdir("/proc/self/ns"):
+            if os.readlink(f"/proc/{pid}/ns/{ns}") != os.readlink(f"/proc/self/ns/{ns}"):
+                return False
+    except OSError:
+        return False
+    return True
+
+
+def _receive(conn):
+    """The client's request and the descriptors it sent (``SCM_RIGHTS``)."""
+    data, fds = b"", []
+    while len(data) < HEADER.size or len(data) < HEADER.size + HEADER.unpack(
+            data[:HEADER.size])[0]:
+        chunk, ancillary, _, _ = conn.recvmsg(1 << 16, socket.CMSG_LEN(MAX_FDS * 4))
+        for level, kind, payload in ancillary:
+            if level == socket.SOL_SOCKET and kind == socket.SCM_RIGHTS:
+                received = array.array("i")
+                received.frombytes(payload[:len(payload) - len(payload) % 4])
+                fds += list(received)
+        if not chunk:
+            raise ConnectionError("the client left")
+        data += chunk
+        if len(data) >= HEADER.size and HEADER.unpack(data[:HEADER.size])[0] > MAX_REQUEST:
+            raise ConnectionError("request too large")
+    request = json.loads(data[HEADER.size:])
+    if not isinstance(request, dict) or len(request.get("fds", [])) != len(fds):
+        raise ConnectionError("malformed request")
+    return request, fds
+
+
+def _become(request, fds, who, base_path, client):
+    """In the runner: become the client's process and run its command (never returns)."""
+    code = 1
+    try:
+        os.setsid()
+        pid, uid, gid = who["pid"], who["uid"], who["gid"]
+        high = [os.dup(fd) for fd in fds]
+        targets = list(request["fds"])
+        keep = set(high)
+        for fd in range(3, 1024):
+            if fd not in keep:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        for fd in (0, 1, 2):
+            if fd not in targets:
+                os.close(fd)
+        moved = []
+        for fd in high:                               # out of the targets' way first
+            moved.append(os.dup2(fd, 1000 + len(moved)))
+            os.close(fd)
+        for fd, target in zip(moved, targets):
+            os.dup2(fd, target)
+            os.close(fd)
+        for kind, limit in who["limits"].items():
+            resource.setrlimit(int(kind), tuple(limit))
+        if os.geteuid() == 0:
+            os.setgroups(who["groups"])
+            os.setgid(gid)
+            os.setuid(uid)
+        os.umask(who["umask"])
+        os.chdir(who["cwd"])
+        signal.set_wakeup_fd(-1)
+        for sig in range(1, signal.NSIG):
+            with contextlib.suppress(OSError, ValueError, RuntimeError):
+                signal.signal(sig, signal.SIG_DFL)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        for name in ("SIGPIPE", "SIGXFSZ"):
+            signal.signal(getattr(signal, name), signal.SIG_IGN)
+        env = {str(k): str(v) for k, v in request["env"].items()}
+        os.environ.clear()
+        os.environ.update(env)
+        argv = [str(a) for a in request["argv"]]
+        if argv[0] == "-m":
+            first = who["cwd"]
+        elif argv[0] == "-c":
+            first = ""
+        else:
+            first = os.path.dirname(os.path.abspath(argv[0]))
+        extra = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
+        sys.path[:] = [first] + extra + base_path
+        sys.path_importer_cache.clear()
+        import importlib
+        importlib.invalidate_caches()
+        sys.dont_write_bytecode = bool(env.get("PYTHONDONTWRITEBYTECODE"))
+        sys.executable = client
+        tempfile.tempdir = None
+        unbuffered = bool(env.get("PYTHONUNBUFFERED"))
+        for stream, fd in ((sys.stdout, 1), (sys.stderr, 2)):
+            with contextlib.suppress(Exception):
+                stream.reconfigure(line_buffering=os.isatty(fd) or stream is sys.stderr,
+                                   write_through=unbuffered)
+        sys.modules.pop("sitecustomize", None)
+        with contextlib.suppress(ImportError):
+            import sitecustomize  # noqa: F401  (the grade's import pin, if on the path)
+        import runpy
+        try:
+            if argv[0] == "-m":
+                sys.argv = [argv[1]] + argv[2:]
+                runpy.run_module(argv[1], run_name="__main__", alter_sys=True)
+            elif argv[0] == "-c":
+                sys.argv = ["-c"] + argv[2:]
+                import types
+                main = sys.modules["__main__"] = types.ModuleType("__main__")
+                exec(compile(argv[1], "<string>", "exec"), vars(main))
+            else:
+                sys.argv = argv
+                runpy.run_path(argv[0], run_name="__main__")
+            code = 0
+        except SystemExit as exc:
+            if exc.code is None:
+                code = 0
+            elif isinstance(exc.code, int):
+                code = exc.code & 0xFF
+            else:
+                print(exc.code, file=sys.stderr)
+                code = 1
+        except KeyboardInterrupt:
+            code = -signal.SIGINT
+        except BaseException:
+            import traceback
+            traceback.print_exc()
+            code = 1
+        with contextlib.suppress(BaseException):
+            import atexit
+            atexit._run_exitfuncs()
+    except BaseException:
+        import traceback
+        with contextlib.suppress(BaseException):
+            traceback.print_exc()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(BaseException):
+            stream.flush()
+    if code < 0:
+        signal.signal(-code, signal.SIG_DFL)
+        os.kill(os.getpid(), -code)
+    os._exit(code)
+
+
+def _monitor(conn, base_path, client):
+    """In the monitor (a fork per launch): check the client, start the runner, wait."""
+    conn.settimeout(10.0)
+    try:
+        pid, uid, gid = struct.unpack("3i", conn.getsockopt(
+            socket.SOL_SOCKET, socket.SO_PEERCRED, struct.calcsize("3i")))
+        if not _same_world(pid):
+            os._exit(0)                                   # the client runs the real python
+        request, fds = _receive(conn)
+        who = {"pid": pid, "uid": uid, "gid": gid,
+               "groups": [int(g) for g in _proc_status(pid, "Groups")],
+               "umask": int(_proc_status(pid, "Umask")[0], 8),
+               "cwd": os.readlink(f"/proc/{pid}/cwd"),
+               "limits": {str(r): resource.prlimit(pid, r) for r in LIMITS}}
+    except (OSError, ValueError, ConnectionError, IndexError, struct.error):
+        os._exit(0)
+    conn.settimeout(None)
+    wake_r, wake_w = os.pipe()
+    os.set_blocking(wake_w, False)
+    signal.set_wakeup_fd(wake_w, warn_on_full_buffer=False)
+    signal.signal(signal.SIGCHLD, lambda *a: None)
+    runner = os.fork()
+    if runner == 0:
+        conn.close()
+        _become(request, fds, who, base_path, client)
+    for fd in fds:
+        os.close(fd)
+    status = None
+    with contextlib.suppress(OSError):
+        conn.sendall(b"pid %d\n" % runner)
+    while status is None:
+        done, raw = os.waitpid(runner, os.WNOHANG)
+        if done:
+            status = raw
+            break
+        ready, _, _ = select.select([conn, wake_r], [], [], 5.0)
+        if wake_r in ready:
+            with contextlib.suppress(OSError):
+                os.read(wake_r, 512)
+        if conn in ready:
+            try:
+                gone = conn.recv(1) == b""
+            except OSError:
+                gone = True
+            if gone:                                  # the client was killed: so is the run
+                with contextlib.suppress(OSError):
+                    os.killpg(runner, signal.SIGKILL)
+                _, status = os.waitpid(runner, 0)
+                os._exit(0)
+    with contextlib.suppress(OSError):
+        os.killpg(runner, signal.SIGKILL)             # what the run left in its group
+    with contextlib.suppress(OSError):
+        conn.sendall(b"exit %d\n" % status)
+    os._exit(0)
+
+
+def serve(folder, parent):
+    """The server loop: preload, listen on ``folder/socket``, one monitor per connection."""
+    with contextlib.suppress(OSError, AttributeError):
+        import ctypes
+        ctypes.CDLL(None).prctl(1, int(signal.SIGKILL), 0, 0, 0)   # dies with the class
+    if os.getppid() != parent:
+        return
+    base_path = [p for p in sys.path[1:]]
+    import importlib
+    for name in PRELOAD:
+        with contextlib.suppress(Exception):
+            importlib.import_module(name)
+    with contextlib.suppress(Exception):
+        import matplotlib.font_manager
+        matplotlib.font_manager.fontManager.findfont("DejaVu Sans")
+    for name in list(sys.modules):                    # nothing of the project's own code
+        if name.split(".")[0] in ("aerial_mobility", "am_reference", "sitecustomize"):
+            del sys.modules[name]
+    client = os.path.join(folder, "python")
+    path = os.path.join(folder, "socket")
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    server.bind(path)
+    os.chmod(path, 0o666)
+    server.listen(64)
+    print("ready", flush=True)
+    devnull = os.open(os.devnull, os.O_RDWR)
+    os.dup2(devnull, 1)
+    os.close(devnull)
+    signal.signal(signal.SIGCHLD, signal.SIG_DFL)
+    while True:
+        ready, _, _ = select.select([server], [], [], 1.0)
+        with contextlib.suppress(ChildProcessError):
+            while os.waitpid(-1, os.WNOHANG)[0]:
+                pass
+        if os.getppid() != parent:
+            return
+        if not ready:
+            continue
+        try:
+            conn, _ = server.accept()
+        except OSError:
+            continue
+        for stream in (sys.stdout, sys.stderr):
+            stream.flush()
+        if os.fork() == 0:
+            server.close()
+            try:
+                _monitor(conn, base_path, client)
+            finally:
+                os._exit(0)
+        conn.close()
+
+
+# ------------------------------------------------------------------ the class side
+class ForkServer:
+    """Start the server (``with ForkServer() as fs: ... fs.python``): a folder under the
+    system's temporary directory (reachable by the unprivileged user) holds the socket and
+    the client, ``fs.python``; set it as ``sys.executable`` where launches should use it."""
+
+    def __init__(self, env=None):
+        import subprocess
+        self.folder = tempfile.mkdtemp(prefix="am_forkserver_")
+        os.chmod(self.folder, 0o755)
+        self.python = os.path.join(self.folder, "python")
+        with open(self.python, "w") as f:
+            f.write(CLIENT.format(python=sys.executable,
+                                  socket=os.path.join(self.folder, "socket")))
+        os.chmod(self.python, 0o755)
+        home = os.path.join(self.folder, "home")
+        os.mkdir(home)
+        base = {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "HOME": home,
+                "MPLBACKEND": "Agg", "PYTHONHASHSEED": "0", "LC_ALL": "C.UTF-8",
+                "PYTHONDONTWRITEBYTECODE": "1", "MPLCONFIGDIR": os.path.join(home, "mpl")}
+        base.update(env or {})
+        self.proc = subprocess.Popen(                 # by path: the package is never
+            [sys.executable, os.path.abspath(__file__), self.folder,    # imported there
+             str(os.getpid())], env=base, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+            start_new_session=True, cwd=self.folder)
+        ready = self.proc.stdout.readline()
+        if ready.strip() != b"ready":
+            self.close()
+            raise RuntimeError("the fork server did not start")
+
+    def close(self):
+        with contextlib.suppress(OSError):
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        self.proc.wait()
+        self.proc.stdout.close()
+        import shutil
+        shutil.rmtree(self.folder, ignore_errors=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+if __name__ == "__main__":
+    serve(sys.argv[1], int(sys.argv[2]))
