@@ -402,7 +402,7 @@ def record_of(sub, inspection, status, reason, result=None, seconds=0.0):
     body = grade.as_json(result) if result is not None else {
         "problems": [], "total": None, "max_total": sum(POINTS.values()), "tests": [],
         "notes": []}
-    if status == MISSING and result is None:          # no folder: nothing to grade
+    if status in (MISSING, TIMED_OUT) and result is None:     # nothing graded: zeros
         body["problems"] = [{"problem": p, "points": 0.0, "max_points": m}
                             for p, m in POINTS.items()]
         body["total"] = 0.0
@@ -423,8 +423,13 @@ def grade_one(sub, inspection, options):
         result = grade.grade(sub.path, options["hidden"], options["user"], options["as_root"],
                              options["time_limit"], options["test_time_limit"])
     except grade.GradeError as exc:
-        return record_of(sub, inspection, GRADER_ERROR, str(exc),
-                         seconds=time.monotonic() - start)
+        seconds = time.monotonic() - start
+        if seconds >= options["time_limit"]:        # stopped before the tests were collected
+            return record_of(sub, inspection, TIMED_OUT,
+                             f"the grade reached its time limit of {options['time_limit']:g} s "
+                             "before the tests were collected (an endless loop at import?)",
+                             seconds=seconds)
+        return record_of(sub, inspection, GRADER_ERROR, str(exc), seconds=seconds)
     except (OSError, ValueError, RuntimeError, grade.release.ReleaseError) as exc:
         return record_of(sub, inspection, GRADER_ERROR, f"{type(exc).__name__}: {exc}",
                          seconds=time.monotonic() - start)
@@ -441,6 +446,23 @@ def _die_with_parent():
         libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)          # PR_SET_PDEATHSIG
 
 
+#: Limits of every process a grade starts (inherited from the worker): files (10 GB of output
+#: stops at 256 MiB with "File too large", not on a full disk) and memory.
+RESOURCE_LIMITS = {"RLIMIT_FSIZE": 256 << 20, "RLIMIT_AS": 3 << 30}
+
+
+def limit_resources():
+    import resource
+    for name, value in RESOURCE_LIMITS.items():
+        kind = getattr(resource, name, None)
+        if kind is None:
+            continue
+        soft, hard = resource.getrlimit(kind)
+        value = value if hard == resource.RLIM_INFINITY else min(value, hard)
+        resource.setrlimit(kind, (value, value))
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)            # EFBIG, not a killed grade
+
+
 def worker_main(parent, python=None):
     """A worker: one job (a JSON line) at a time on stdin, one reply line on stdout.
 
@@ -450,6 +472,7 @@ def worker_main(parent, python=None):
         return 0                                             # the class already ended
     if python:
         sys.executable = python
+    limit_resources()
 
     def stop(signum, frame):
         raise KeyboardInterrupt(signal.Signals(signum).name)
