@@ -488,7 +488,7 @@ def worker_main(parent, python=None):
             inspection = Inspection(**job["inspection"])
             options = job["options"]
             record = grade_one(sub, inspection, options)
-            _store(Path(job["out"]), record)
+            store_record(Path(job["out"]), record)
             replies.write(json.dumps({"id": sub.id}) + "\n")
     except KeyboardInterrupt:
         return 130
@@ -672,7 +672,7 @@ def write_report(out, subs, records, submissions, hidden):
 
 
 # ---------------------------------------------------------------- the class
-def _cached(path, key):
+def cached_record(path, key):
     """The stored record at ``path`` if it holds a grade for this content hash."""
     try:
         record = json.loads(path.read_text(encoding="utf-8"))
@@ -717,12 +717,12 @@ def grade_class(submissions, out, workers=None, hidden=None, force=False, user=N
     records, todo = {}, []
     for sub in subs:
         inspection = inspect(sub, key)
-        record = None if force else _cached(out / sub.id / RESULTS, inspection.key)
+        record = None if force else cached_record(out / sub.id / RESULTS, inspection.key)
         if record is not None:
             records[sub.id] = record
         elif sub.path is None or inspection.error:         # nothing to run: decided here
             records[sub.id] = grade_one(sub, inspection, options)
-            _store(out / sub.id / RESULTS, records[sub.id])
+            store_record(out / sub.id / RESULTS, records[sub.id])
         else:
             todo.append((sub, inspection))
     print(f"class: {len(subs)} submissions, {len(subs) - len(todo)} already graded, "
@@ -748,14 +748,14 @@ def grade_class(submissions, out, workers=None, hidden=None, force=False, user=N
                                        "out": str((out / sub.id / RESULTS).resolve())})
                 for job, finished in pool.wait():
                     sub = by_id[job["id"]]
-                    record = _cached(out / sub.id / RESULTS, job["inspection"]["key"]) \
+                    record = cached_record(out / sub.id / RESULTS, job["inspection"]["key"]) \
                         if finished else None
                     if record is None:
                         record = _read(out / sub.id / RESULTS) if finished else None
                     if record is None:
                         record = record_of(sub, Inspection(**job["inspection"]), GRADER_ERROR,
                                            "the worker grading it ended (killed?)")
-                        _store(out / sub.id / RESULTS, record)
+                        store_record(out / sub.id / RESULTS, record)
                     records[sub.id] = record
                     done_count += 1
                     _progress(done_count, len(subs), sub, record)
@@ -773,7 +773,7 @@ def grade_class(submissions, out, workers=None, hidden=None, force=False, user=N
     return subs, records
 
 
-def _store(path, record):
+def store_record(path, record):
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write(path, json.dumps(record, indent=2) + "\n")
 
