@@ -36,7 +36,27 @@ sys.path.insert(0, str(ROOT))
 from aerial_mobility.instructor import grade, mutations  # noqa: E402
 
 BASELINE_COMMIT = "cf26c80"
-AS_ROOT = os.geteuid() == 0 and not grade.unprivileged_python_works()
+
+
+def nobody_runs_python():
+    """Can the unprivileged user run this Python? (If not, cf26c80's grade needs --as-root.)"""
+    import pwd
+    entry = pwd.getpwnam("nobody")
+
+    def drop():
+        os.setgroups([])
+        os.setgid(entry.pw_gid)
+        os.setuid(entry.pw_uid)
+    try:
+        return subprocess.run([sys.executable, "-c", "import numpy"], preexec_fn=drop,
+                              cwd="/", capture_output=True).returncode == 0
+    except OSError:
+        return False
+
+
+AS_ROOT = os.geteuid() == 0 and not nobody_runs_python()
+#: Today's class grade takes --as-root like cf26c80's; the sandboxed grade needs no option.
+CLASS_AS_ROOT = AS_ROOT and "as_root" in __import__("inspect").signature(grade.grade).parameters
 
 
 def cpu():
@@ -96,7 +116,7 @@ def one_by_one(tree, folder, names, hidden, top):
 def class_grade(folder, out, workers, hidden, *extra):
     args = [sys.executable, "-m", "aerial_mobility.instructor.grade", str(folder), "--class",
             "--out", str(out), "--workers", str(workers), "--force", *extra] \
-        + (["--hidden"] if hidden else []) + (["--as-root"] if AS_ROOT else [])
+        + (["--hidden"] if hidden else []) + (["--as-root"] if CLASS_AS_ROOT else [])
     c0, start = cpu(), time.monotonic()
     proc = subprocess.run(args, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
                           capture_output=True, text=True)

@@ -103,12 +103,25 @@ def pytest_configure(config):
                        "worth `weight` points")
     fd = os.environ.pop(CHANNEL_ENV, None)        # not passed on to the scripts tests run
     if fd is not None:
+        _grading_profile()
         channel = os.fdopen(int(fd), "w", buffering=1)
         os.set_inheritable(channel.fileno(), False)
         config.stash[_CHANNEL] = channel
 
 
 _CHANNEL = pytest.StashKey[object]()
+
+
+def _grading_profile():
+    """Under the grader, hypothesis skips its 'explain' phase: it re-runs a failing test under
+    a tracer to annotate the failure (on a stub, 85 % of the grade's time); the outcome and
+    the shrunk example, hence the reason, are the same."""
+    try:
+        from hypothesis import Phase, settings
+    except ImportError:
+        return
+    settings.register_profile("am_grading", phases=[p for p in Phase if p.name != "explain"])
+    settings.load_profile("am_grading")
 
 
 def _send(config, **record):

@@ -38,6 +38,7 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
+from inspect import signature
 from pathlib import Path
 
 from ..course.files import atomic_path, atomic_write
@@ -412,6 +413,23 @@ def record_of(sub, inspection, status, reason, result=None, seconds=0.0):
     return body
 
 
+#: How the grade is run as root: options of grade.grade() passed on when it takes them.
+RUN_AS = ("user", "as_root", "unisolated")
+
+
+def grade_options(options):
+    """The keyword arguments of :func:`grade.grade` for the class's ``options``."""
+    takes = signature(grade.grade).parameters
+    kwargs = {"hidden": options["hidden"], "time_limit": options["time_limit"],
+              "test_time_limit": options["test_time_limit"]}
+    for name in RUN_AS:
+        if options.get(name) and name not in takes:
+            raise ClassError(f"--{name.replace('_', '-')}: this grader has no such option")
+        if name in takes and options.get(name) is not None:
+            kwargs[name] = options[name]
+    return kwargs
+
+
 def grade_one(sub, inspection, options):
     """Grade one submission with :func:`grade.grade`; returns its ``results.json`` record."""
     if inspection.error:
@@ -420,8 +438,7 @@ def grade_one(sub, inspection, options):
         return record_of(sub, inspection, MISSING, "; ".join(inspection.missing))
     start = time.monotonic()
     try:
-        result = grade.grade(sub.path, options["hidden"], options["user"], options["as_root"],
-                             options["time_limit"], options["test_time_limit"])
+        result = grade.grade(sub.path, **grade_options(options))
     except grade.GradeError as exc:
         seconds = time.monotonic() - start
         if seconds >= options["time_limit"]:        # stopped before the tests were collected
@@ -696,7 +713,7 @@ def _progress(done, count, sub, record):
 
 def grade_class(submissions, out, workers=None, hidden=None, force=False, user=None,
                 as_root=False, time_limit=DEFAULT_TIME_LIMIT, test_time_limit=None,
-                fork_server=True):
+                fork_server=True, unisolated=False):
     """Grade every submission under ``submissions`` into ``out``; returns the records by id."""
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -706,13 +723,16 @@ def grade_class(submissions, out, workers=None, hidden=None, force=False, user=N
         hidden = Path(hidden).resolve()
         if not hidden.is_dir() or not any(hidden.glob("test_*.py")):
             raise ClassError(f"{hidden} holds no hidden tests (test_*.py)")
-    grade.resolve_user(user, as_root)                      # refuse a bad --user up front
+    if hasattr(grade, "resolve_user"):
+        grade.resolve_user(user, as_root)                  # refuse a bad --user up front
     out.mkdir(parents=True, exist_ok=True)
     (out / WORK).mkdir(exist_ok=True)
     for stale in out.glob("*/.results.json.*"):            # a write cut by a kill
         stale.unlink(missing_ok=True)
     options = {"hidden": str(hidden) if hidden else None, "user": user, "as_root": as_root,
-               "time_limit": time_limit, "test_time_limit": test_time_limit}
+               "unisolated": unisolated, "time_limit": time_limit,
+               "test_time_limit": test_time_limit}
+    grade_options(options)                                  # refuse what the grader lacks
     key = grader_key(hidden, {k: v for k, v in options.items() if k != "hidden"})
     records, todo = {}, []
     for sub in subs:
@@ -811,6 +831,9 @@ def main(argv=None):
     parser.add_argument("--user", help="as root, run the graded tests as this user")
     parser.add_argument("--as-root", action="store_true",
                         help="as root, do not switch user (graded code can write anywhere)")
+    parser.add_argument("--unisolated", action="store_true",
+                        help="grade without the sandbox where the grader has one and "
+                             "cannot isolate (not root)")
     parser.add_argument("--time-limit", type=float, default=DEFAULT_TIME_LIMIT, metavar="S",
                         help="seconds per submission (default %(default)g)")
     parser.add_argument("--test-time-limit", type=float, metavar="S",
@@ -826,7 +849,7 @@ def main(argv=None):
     try:
         subs, records = grade_class(args.submissions, args.out, args.workers, args.hidden,
                                     args.force, args.user, args.as_root, args.time_limit,
-                                    args.test_time_limit, args.fork_server)
+                                    args.test_time_limit, args.fork_server, args.unisolated)
     except (ClassError, grade.GradeError) as exc:
         print(f"grade: error: {exc}", file=sys.stderr)
         return 2

@@ -16,7 +16,9 @@ from aerial_mobility.instructor import classgrade, grade
 
 from conftest import ROOT
 
-AS_ROOT = os.geteuid() == 0 and not grade.unprivileged_python_works()
+#: Today's grader runs the tests as `nobody`, who may not reach this Python: then as root.
+AS_ROOT = (hasattr(grade, "unprivileged_python_works") and os.geteuid() == 0
+           and not grade.unprivileged_python_works())
 TIME_LIMIT = 90          # seconds per submission: the endless loop's (an honest one needs < 20 CPU s)
 STUDENT = [Path(rel) for rel in grade.student_files()]
 Q2D, Q3D, TRAJ = (next(p for p in STUDENT if p.name == n)
