@@ -33,9 +33,11 @@ import math
 import os
 import re
 import selectors
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from inspect import signature
@@ -343,8 +345,23 @@ class Inspection:
     error: str = ""        # the submission cannot be graded at all (ambiguous files)
 
 
-def inspect(sub, key):
-    """The content hash of ``sub``'s student files with ``key`` and what is wrong with them."""
+def _read_regular(path):
+    """The bytes of a regular file, never through a symbolic link (grade's own reader when
+    it has one: size-limited)."""
+    if hasattr(grade, "read_submitted"):
+        return grade.read_submitted(path, path.parent)
+    fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW)
+    with os.fdopen(fd, "rb") as f:
+        return f.read()
+
+
+def inspect(sub, key, into=None):
+    """The content hash of ``sub``'s student files with ``key`` and what is wrong with them.
+
+    A student file that is not a regular file (a directory of that name, a symbolic link, a
+    device) counts as missing; two files of one name make the submission ambiguous (an
+    error). With ``into``, the files found are written there (the copy that is graded: the
+    bytes hashed are the bytes graded)."""
     digest = hashlib.sha256(key.encode())
     missing, syntax, error = [], [], ""
     for rel in grade.student_files():
@@ -355,9 +372,16 @@ def inspect(sub, key):
             break
         try:
             found = grade.find_submitted(sub.path, rel)
-        except grade.GradeError as exc:
-            error = str(exc)
-            digest.update(b"<ambiguous>\0")
+            data = None if found is None else _read_regular(found)
+        except (grade.GradeError, OSError) as exc:
+            text = str(exc) if isinstance(exc, grade.GradeError) else \
+                f"{rel} cannot be read ({exc.strerror})"
+            if "submit one" in text:                     # several files of that name
+                error = text
+                digest.update(b"<ambiguous>\0")
+            else:
+                missing.append(text.replace(": refused", ""))
+                digest.update(b"<not a regular file>\0")
             continue
         if found is None:
             dirs = [p for p in [sub.path / rel, *sub.path.rglob(Path(rel).name)] if p.is_dir()]
@@ -365,8 +389,10 @@ def inspect(sub, key):
                            else f"{rel} not submitted")
             digest.update(b"<directory>\0" if dirs else b"<missing>\0")
             continue
-        data = found.read_bytes()
         digest.update(hashlib.sha256(data).digest())
+        if into is not None:
+            (Path(into) / rel).parent.mkdir(parents=True, exist_ok=True)
+            (Path(into) / rel).write_bytes(data)
         try:
             compile(data, rel, "exec", dont_inherit=True)    # parsed only, never run
         except SyntaxError as exc:
@@ -437,8 +463,12 @@ def grade_one(sub, inspection, options):
     if sub.path is None:
         return record_of(sub, inspection, MISSING, "; ".join(inspection.missing))
     start = time.monotonic()
+    staging = Path(tempfile.mkdtemp(prefix=f"am_class_{sub.id}_"))
     try:
-        result = grade.grade(sub.path, **grade_options(options))
+        inspection = inspect(sub, options["key"], staging)   # what is graded is what is hashed
+        if inspection.error:
+            return record_of(sub, inspection, GRADER_ERROR, inspection.error)
+        result = grade.grade(staging, **grade_options(options))
     except grade.GradeError as exc:
         seconds = time.monotonic() - start
         if seconds >= options["time_limit"]:        # stopped before the tests were collected
@@ -450,6 +480,8 @@ def grade_one(sub, inspection, options):
     except (OSError, ValueError, RuntimeError, grade.release.ReleaseError) as exc:
         return record_of(sub, inspection, GRADER_ERROR, f"{type(exc).__name__}: {exc}",
                          seconds=time.monotonic() - start)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
     status, reason = classify(result, inspection, options["hidden"] is not None)
     return record_of(sub, inspection, status, reason, result, time.monotonic() - start)
 
@@ -463,20 +495,21 @@ def _die_with_parent():
         libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)          # PR_SET_PDEATHSIG
 
 
-#: Limits of every process a grade starts (inherited from the worker): files (10 GB of output
-#: stops at 256 MiB with "File too large", not on a full disk) and memory.
-RESOURCE_LIMITS = {"RLIMIT_FSIZE": 256 << 20, "RLIMIT_AS": 3 << 30}
+#: Limits of every process a grade starts (inherited from the worker): files, hard (10 GB of
+#: output stops at 256 MiB with "File too large", not on a full disk), and memory, soft only
+#: (the sandbox raises its worker's own limit; the trusted processes keep this one).
+RESOURCE_LIMITS = {"RLIMIT_FSIZE": (256 << 20, "hard"), "RLIMIT_AS": (3 << 30, "soft")}
 
 
 def limit_resources():
     import resource
-    for name, value in RESOURCE_LIMITS.items():
+    for name, (value, kind_of) in RESOURCE_LIMITS.items():
         kind = getattr(resource, name, None)
         if kind is None:
             continue
         soft, hard = resource.getrlimit(kind)
         value = value if hard == resource.RLIM_INFINITY else min(value, hard)
-        resource.setrlimit(kind, (value, value))
+        resource.setrlimit(kind, (value, value if kind_of == "hard" else hard))
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)            # EFBIG, not a killed grade
 
 
@@ -733,7 +766,8 @@ def grade_class(submissions, out, workers=None, hidden=None, force=False, user=N
                "unisolated": unisolated, "time_limit": time_limit,
                "test_time_limit": test_time_limit}
     grade_options(options)                                  # refuse what the grader lacks
-    key = grader_key(hidden, {k: v for k, v in options.items() if k != "hidden"})
+    key = options["key"] = grader_key(hidden, {k: v for k, v in options.items()
+                                               if k != "hidden"})
     records, todo = {}, []
     for sub in subs:
         inspection = inspect(sub, key)
