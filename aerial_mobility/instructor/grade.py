@@ -593,9 +593,9 @@ def check_output_path(option, value):
 
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
-    if "--class" in argv:                    # the whole class: classgrade.py
-        from . import classgrade
-        return classgrade.main(argv)
+    if "--class" in argv:                    # the whole class: classgrade.py, which builds on
+        import importlib                     # this module (handed over by name: no cycle)
+        return importlib.import_module(__package__ + ".classgrade").main(argv)
     parser = argparse.ArgumentParser(prog="python -m aerial_mobility.instructor.grade",
                                      description=__doc__.strip().splitlines()[0])
     parser.add_argument("submission", nargs="?", default=".",
