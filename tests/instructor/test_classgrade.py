@@ -19,7 +19,7 @@ from conftest import ROOT
 #: Today's grader runs the tests as `nobody`, who may not reach this Python: then as root.
 AS_ROOT = (hasattr(grade, "unprivileged_python_works") and os.geteuid() == 0
            and not grade.unprivileged_python_works())
-TIME_LIMIT = 90          # seconds per submission: the endless loop's (an honest one needs < 20 CPU s)
+TIME_LIMIT = 300         # s per submission: the endless loop waits this long; an honest sandboxed grade needs less (> 90 s under load)
 STUDENT = [Path(rel) for rel in grade.student_files()]
 Q2D, Q3D, TRAJ = (next(p for p in STUDENT if p.name == n)
                   for n in ("quadrotor_2d.py", "quadrotor.py", "trajectories.py"))
