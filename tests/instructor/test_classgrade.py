@@ -19,7 +19,9 @@ from conftest import ROOT
 #: Today's grader runs the tests as `nobody`, who may not reach this Python: then as root.
 AS_ROOT = (hasattr(grade, "unprivileged_python_works") and os.geteuid() == 0
            and not grade.unprivileged_python_works())
-TIME_LIMIT = 300         # s per submission: the endless loop waits this long; an honest sandboxed grade needs less (> 90 s under load)
+#: Seconds per submission: the endless loop waits this long; an honest sandboxed grade needs
+#: less (more than 90 s on a loaded 2-core VM).
+TIME_LIMIT = 300
 STUDENT = [Path(rel) for rel in grade.student_files()]
 Q2D, Q3D, TRAJ = (next(p for p in STUDENT if p.name == n)
                   for n in ("quadrotor_2d.py", "quadrotor.py", "trajectories.py"))
