@@ -116,6 +116,7 @@ def pytest_configure(config):
     config.stash[_GRADING] = (fd is not None or bool(os.environ.get("AM_GRADING"))) and not checking
     config.stash[_CHECKING] = checking
     if fd is not None:
+        _grading_profile()
         channel = os.fdopen(int(fd), "w", buffering=1)
         os.set_inheritable(channel.fileno(), False)
         config.stash[_CHANNEL] = channel
@@ -126,6 +127,18 @@ _GRADING = pytest.StashKey[bool]()
 _CHECKING = pytest.StashKey[bool]()
 _NOT_STARTED = pytest.StashKey[dict]()
 _WAITING = pytest.StashKey[set]()
+
+
+def _grading_profile():
+    """Under the grader, hypothesis skips its 'explain' phase: it re-runs a failing test under
+    a tracer to annotate the failure (on a stub, 85 % of the grade's time); the outcome and
+    the shrunk example, hence the reason, are the same."""
+    try:
+        from hypothesis import Phase, settings
+    except ImportError:
+        return
+    settings.register_profile("am_grading", phases=[p for p in Phase if p.name != "explain"])
+    settings.load_profile("am_grading")
 
 
 def _send(config, **record):
