@@ -107,6 +107,9 @@ def problem_of(item):
 def pytest_configure(config):
     config.addinivalue_line("markers", "uses(*problems): an ungraded test that needs these "
                                        "problems' functions (skipped while they are stubs)")
+    config.addinivalue_line("markers", "slow: an instructor's end-to-end grading check of "
+                                       "several minutes (deselected by default; run with "
+                                       "`pytest -m slow`)")
     for name in PROBLEM_MARKERS:
         config.addinivalue_line(
             "markers", f"{name}(weight, timeout=None): a test of Problem {name[0]}-{name[1]} "

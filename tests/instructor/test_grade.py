@@ -40,6 +40,7 @@ def graded(tmp_path, *names, extra=(), **kw):
     return result, time.monotonic() - start
 
 
+@pytest.mark.slow
 def test_an_endless_loop_loses_its_tests_and_the_grade_ends(tmp_path):
     result, seconds = graded(tmp_path, extra=ENDLESS.patches, test_time_limit=2)
     points = {r["problem"]: r["points"] for r in result.rows}
@@ -71,6 +72,7 @@ def test_every_catalogue_entry_patches_the_current_solution(tmp_path):
     assert all(kinds[p] == {"mistake", "rewrite"} for p in grade.POINTS), kinds
 
 
+@pytest.mark.slow
 def test_the_gradescope_bundle_grades_a_round_trip_submission(tmp_path):
     """run_autograder on a fake /autograder: the student's project as Gradescope lays it out."""
     root = tmp_path / "autograder"

@@ -231,6 +231,7 @@ def test_the_protocol_carries_values_only():
 KNOWN_NO_WORK_PASSES = {"nan": set(), "zeros": set(), "unchanged": set(), "skip": set()}
 
 
+@pytest.mark.slow
 def test_no_points_for_no_work():
     """Stubs answered with zeros of the right shape, NaN, the inputs unchanged or
     pytest.skip: no graded public test may pass beyond the known list above (the hidden
