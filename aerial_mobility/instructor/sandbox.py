@@ -445,7 +445,8 @@ class Worker(Codec):
                         type(current.bit_generator) is type(value.bit_generator):
                     current.bit_generator.state = value.bit_generator.state   # same object
                     continue
-            if cls.__setattr__ is object.__setattr__ and name not in self.data_descriptors(cls):
+            descriptors, _, plain_set = self.layout(cls)          # cached per class
+            if plain_set and name not in descriptors:
                 object.__getattribute__(obj, "__dict__")[name] = value
             else:
                 setattr(obj, name, value)
