@@ -1,4 +1,5 @@
-"""Python start-up paid once per class: a server that holds the heavy imports and forks.
+"""Runs in the grader (root or the instructor), as a server of its own: Python start-up paid
+once per class, a server that holds the heavy imports and forks (each fork becomes its client).
 
 A class grade starts a few hundred Pythons (each graded pytest, and the scripts its tests
 run), and most of each one's cost is importing numpy, scipy, control, matplotlib, pytest
@@ -47,7 +48,7 @@ MAX_REQUEST = 16 << 20
 MAX_FDS = 64
 
 CLIENT = '''#!{python} -S
-"""A Python launch served by the class grade's fork server (aerial_mobility/instructor/forkserver.py)."""
+"""A Python launch served by the class grade's fork server (aerial_mobility/instructor/classgrade/forkserver.py)."""
 import array, json, os, signal, socket, struct, sys
 SOCKET, PYTHON = {socket!r}, {python!r}
 args = sys.argv[1:]
@@ -313,12 +314,26 @@ def _monitor(conn, base_path, client):
 
 
 def serve(folder, parent):
-    """The server loop: preload, listen on ``folder/socket``, one monitor per connection."""
+    """The server: it ends with the class (SIGTERM as its parent-death signal, or its
+    parent gone) and removes its folder then, also when the class was killed."""
+    def stop(signum, frame):
+        raise SystemExit(0)
+    signal.signal(signal.SIGTERM, stop)
+    me = os.getpid()
     with contextlib.suppress(OSError, AttributeError):
         import ctypes
-        ctypes.CDLL(None).prctl(1, int(signal.SIGKILL), 0, 0, 0)   # dies with the class
-    if os.getppid() != parent:
-        return
+        ctypes.CDLL(None).prctl(1, int(signal.SIGTERM), 0, 0, 0)   # dies with the class
+    try:
+        if os.getppid() == parent:
+            _serve(folder, parent)
+    finally:
+        if os.getpid() == me:
+            import shutil
+            shutil.rmtree(folder, ignore_errors=True)
+
+
+def _serve(folder, parent):
+    """The server loop: preload, listen on ``folder/socket``, one monitor per connection."""
     base_path = [p for p in sys.path[1:]]
     import importlib
     for name in PRELOAD:
@@ -357,6 +372,7 @@ def serve(folder, parent):
         for stream in (sys.stdout, sys.stderr):
             stream.flush()
         if os.fork() == 0:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
             server.close()
             try:
                 _monitor(conn, base_path, client)
