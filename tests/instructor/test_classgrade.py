@@ -169,6 +169,9 @@ def test_metadata_is_read_by_yaml_s_safe_loader_folded_and_quoted():
         ("Bo 'B' Li", "boé@example.edu", "007")]        # plain 007 stays text
     assert export.submitters(data["submission_1003"]) == [("No", "", "1e3")]
     assert data["submission_1003"][":results"][":output"] == "two lines"
+    tagged = export.parse("submission_1: !ruby/hash:Hash\n  :submitters:\n  - !ruby/object:U\n"
+                          "    :name: !!python/object/apply:os.system ['echo no']\n")
+    assert export.submitters(tagged["submission_1"]) == [("['echo no']", "", "")]  # data only
     long_name = "Ada " + " ".join(f"#tag{k}" for k in range(12)) + ": 'q' \"d\" é"
     for name in (long_name, long_name + " \x1b[31m\t"):          # single, double quoted
         folded = yaml.safe_dump({"submission_7": {":submitters": [{":name": name}]}},
@@ -196,11 +199,24 @@ def test_bad_metadata_refuses_the_class_in_one_line(tmp_path, text, named):
     assert line.startswith("grade: error:") and named in line, line
 
 
-def test_any_id_a_folder_can_hold_in_natural_order(tmp_path):
+def test_any_id_a_folder_can_hold_in_natural_order(tmp_path, capsys):
     for name in ("zoe", "al10", "al9", "x²", ".hidden", UNICODE_ID, LONG_ID, "=1+1"):
         (tmp_path / "class" / name).mkdir(parents=True)
+    os.mkdir(os.fsencode(tmp_path / "class") + b"/not\xffutf8")
     subs = submissions.discover(tmp_path / "class", tmp_path / "class" / "out")
-    assert [s.id for s in subs] == [LONG_ID, "=1+1", "al9", "al10", "x²", "zoe", UNICODE_ID]
+    assert [s.id for s in subs] == [LONG_ID, "=1+1", "al9", "al10", "not\udcffutf8", "x²",
+                                    "zoe", UNICODE_ID]
+    records = {s.id: job.record_of(s, job.Inspection("k", [], []), job.MISSING, s.id)
+               for s in subs}
+    for sub in subs:                                   # each output takes every id
+        report.progress(1, len(subs), sub, records[sub.id])
+    gradebook.write_grades(tmp_path, subs, records)
+    report.write_report(tmp_path, subs, records, tmp_path / "class", False)
+    with open(tmp_path / "grades.csv", newline="", encoding="utf-8") as f:
+        ids = [row["id"] for row in csv.DictReader(f)]
+    assert ids == [LONG_ID, "'=1+1", "al9", "al10", "not\\udcffutf8", "x²", "zoe", UNICODE_ID]
+    assert "| notutf8 |" in (tmp_path / "REPORT.md").read_text()
+    assert "not\\udcffutf8: missing files" in capsys.readouterr().out
     (tmp_path / "export" / f"submission_{LONG_ID}").mkdir(parents=True)
     (tmp_path / "export" / export.NAME).write_text(
         f"submission_{UNICODE_ID}: {{}}\nsubmission_{LONG_ID}:\n  :submitters: []\n")

@@ -14,7 +14,8 @@ It is read with PyYAML's safe loader (no Python objects, no code), made stricter
 ways (:class:`MetadataLoader`): a key that appears twice in one mapping is refused, naming
 the key and its lines (PyYAML would silently keep the last, dropping a submission), and
 plain scalars stay text (a sid ``007`` is not the number 7, a name ``No`` not False);
-only ``~``/``null``/an empty value is None. Quoted, folded and block scalars are YAML's own.
+only ``~``/``null``/an empty value is None; a tag it does not know (``!ruby/object:...``)
+gives its plain data. Quoted, folded and block scalars are YAML's own.
 """
 import yaml
 
@@ -54,6 +55,18 @@ class MetadataLoader(yaml.SafeLoader):
                     raise MetadataError(f"the key {str(key)!r} appears twice (lines {first} "
                                         f"and {line}): refused")
         return super().construct_mapping(node, deep)
+
+    def construct_untagged(self, node):
+        """A node with a tag the safe loader does not know (Ruby's ``!ruby/...``, Python's
+        ``!!python/...``): its plain data, never an object."""
+        if isinstance(node, yaml.MappingNode):
+            return self.construct_mapping(node, deep=True)
+        if isinstance(node, yaml.SequenceNode):
+            return self.construct_sequence(node, deep=True)
+        return self.construct_scalar(node)
+
+
+MetadataLoader.add_constructor(None, MetadataLoader.construct_untagged)
 
 
 def parse(text, name=NAME):
