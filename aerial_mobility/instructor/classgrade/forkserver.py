@@ -16,8 +16,11 @@ or namespace (a chroot or a container: no way out of a jail). The *runner* (a fo
 monitor) becomes that process: the client's uid, gid, groups, limits, umask, directory,
 environment and descriptors, a path built as a fresh interpreter builds it (and its
 ``sitecustomize``), default signal handlers; then it runs ``-m module``, ``-c code`` or a
-script as ``__main__``. The client relays signals to it and exits with its status; when
-the client dies (the grade killed its process group), the monitor kills the runner's
+script as ``__main__``, also after ``-I`` (no ``PYTHON*`` variable, no script folder or
+cwd on the path: the sandbox's worker, which then isolates itself as it would after an
+exec). The client relays signals to it and exits with its status; the client dies with
+the process that launched it (its parent-death signal), and when the client dies (the
+grade killed its process group, or its launcher died) the monitor kills the runner's
 process group; when the runner ends, whatever it left in its group is killed too.
 Anything else (other interpreter options, a server that is gone) makes the client
 ``exec`` the real interpreter: a launch never fails for want of the server.
@@ -54,9 +57,19 @@ SOCKET, PYTHON = {socket!r}, {python!r}
 args = sys.argv[1:]
 def real():
     os.execv(PYTHON, [PYTHON] + args)
-if not (args[:2] == ["-m", "pytest"] or args[:1] == ["-c"] and len(args) > 1
-        or args and args[0].endswith(".py") and not args[0].startswith("-")):
+isolated = args[:1] == ["-I"]                 # python -I: no environment, no script folder
+run = args[1:] if isolated else args
+if not (run[:2] == ["-m", "pytest"] or run[:1] == ["-c"] and len(run) > 1
+        or run and run[0].endswith(".py") and not run[0].startswith("-")):
     real()
+parent = os.getppid()
+try:                                          # dies with its launcher, and so does the run
+    import ctypes
+    ctypes.CDLL(None).prctl(1, int(signal.SIGKILL), 0, 0, 0)
+except (OSError, AttributeError):
+    pass
+if os.getppid() != parent:
+    os._exit(137)
 try:
     conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     conn.connect(SOCKET)
@@ -71,7 +84,8 @@ for name in os.listdir("/proc/self/fd"):
             fds.append(fd)
         except OSError:
             pass
-body = json.dumps({{"argv": args, "env": dict(os.environ), "fds": fds}}).encode()
+body = json.dumps({{"argv": run, "isolated": isolated, "env": dict(os.environ),
+                   "fds": fds}}).encode()
 try:
     conn.sendmsg([struct.pack("!I", len(body)) + body],
                  [(socket.SOL_SOCKET, socket.SCM_RIGHTS, array.array("i", fds))])
@@ -191,21 +205,23 @@ def _become(request, fds, who, base_path, client):
         os.environ.clear()
         os.environ.update(env)
         argv = [str(a) for a in request["argv"]]
+        isolated = request.get("isolated") is True     # -I: no PYTHON* variable, no
+        flags = {} if isolated else env                # script folder or cwd on the path
         if argv[0] == "-m":
-            first = who["cwd"]
+            first = [who["cwd"]]
         elif argv[0] == "-c":
-            first = ""
+            first = [""]
         else:
-            first = os.path.dirname(os.path.abspath(argv[0]))
-        extra = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
-        sys.path[:] = [first] + extra + base_path
+            first = [os.path.dirname(os.path.abspath(argv[0]))]
+        extra = [p for p in flags.get("PYTHONPATH", "").split(os.pathsep) if p]
+        sys.path[:] = ([] if isolated else first) + extra + base_path
         sys.path_importer_cache.clear()
         import importlib
         importlib.invalidate_caches()
-        sys.dont_write_bytecode = bool(env.get("PYTHONDONTWRITEBYTECODE"))
+        sys.dont_write_bytecode = bool(flags.get("PYTHONDONTWRITEBYTECODE"))
         sys.executable = client
         tempfile.tempdir = None
-        unbuffered = bool(env.get("PYTHONUNBUFFERED"))
+        unbuffered = bool(flags.get("PYTHONUNBUFFERED"))
         for stream, fd in ((sys.stdout, 1), (sys.stderr, 2)):
             with contextlib.suppress(Exception):
                 stream.reconfigure(line_buffering=os.isatty(fd) or stream is sys.stderr,
