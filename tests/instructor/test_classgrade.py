@@ -189,6 +189,7 @@ def test_metadata_is_read_by_yaml_s_safe_loader_folded_and_quoted():
     ("- submission_1\n", "a mapping of submissions"),
     ("grades: {}\n", "'grades' is not a submission_<id> entry"),
     ("submission_.work: {}\n", "'.work': an id must be a folder name"),
+    ("submission_grades.csv: {}\n", "'grades.csv': the name of a file of --out DIR"),
 ])
 def test_bad_metadata_refuses_the_class_in_one_line(tmp_path, text, named):
     (tmp_path / "class").mkdir()

@@ -4,7 +4,8 @@ SUBMISSIONS is a Gradescope export (a folder ``submission_<id>/`` per submission
 ``submission_metadata.yml`` naming its submitters, read by ``gradescope.export``) or simply
 one folder per student, whose name is the id. An id is whatever the export holds (any
 length a folder name allows, any script); it names the submission's folder under DIR, so
-one that cannot (empty, ``.``-led, a ``/``) refuses the class in one line naming it.
+one that cannot (empty, ``.``-led, a ``/``, one of DIR's own files) refuses the class in one
+line naming it.
 """
 import re
 from dataclasses import dataclass, field
@@ -36,11 +37,17 @@ def sort_key(ident):
             for part in re.split(r"([0-9]+)", ident) if part]
 
 
+#: What DIR holds besides one folder per submission (and ``.work``).
+RESERVED = ("grades.csv", "REPORT.md", "points.png")
+
+
 def check_id(ident, where):
     """Refuse an id that cannot name a folder of its own under DIR."""
     if not ident or ident.startswith(".") or "/" in ident or "\0" in ident:
         raise ClassError(f"{where} {ident!r}: an id must be a folder name that does not "
                          "start with '.'")
+    if ident in RESERVED:
+        raise ClassError(f"{where} {ident!r}: the name of a file of --out DIR; rename it")
 
 
 def discover(submissions, out=None):
