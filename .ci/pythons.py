@@ -51,10 +51,10 @@ SUITE_TIMEOUT = 900            # s, one quick suite or one graded submission
 
 
 def load_gradescope():
-    """gradescope.py (reads pyproject.toml on any supported Python), without the package."""
+    """gradescope/bundle.py (reads pyproject.toml on any supported Python), without the package."""
     import importlib.util
     spec = importlib.util.spec_from_file_location(
-        "am_gradescope", ROOT / "aerial_mobility" / "instructor" / "gradescope.py")
+        "am_gradescope", ROOT / "aerial_mobility" / "instructor" / "gradescope" / "bundle.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
@@ -237,15 +237,14 @@ def prepare(stage):
 
 
 # ------------------------------------------------------------------ check
-def graded_score(stage, submission, as_root):
+def graded_score(stage, submission):
     """run_autograder on the fake root for ``submission``: (score, exit status, seconds)."""
     root = stage / "autograder"
     if (root / "submission").exists():
         shutil.rmtree(root / "submission")
     shutil.copytree(submission, root / "submission")
     shutil.rmtree(root / "results", ignore_errors=True)
-    env = dict(os.environ, AUTOGRADER_ROOT=str(root),
-               AM_GRADE_OPTIONS="--as-root" if as_root else "")
+    env = dict(os.environ, AUTOGRADER_ROOT=str(root), AM_GRADE_OPTIONS="")
     env.pop("AUTOGRADER_PYTHON", None)                         # the venv setup.sh made
     status, seconds = log_run([root / "source" / "run_autograder"], stage / "bundle.log",
                               SUITE_TIMEOUT, cwd=root / "source", env=env)
@@ -299,12 +298,6 @@ def check(stage):
             print(f"--- {job}.quick.log (tail)\n" + tail(stage / f"{job}.quick.log", 40))
 
     if jobs["bundle"] and prepared.get("bundle") == 0:
-        venv_python = stage / "autograder" / "venv" / "bin" / "python"
-        probe = subprocess.run(
-            [venv_python, "-c", "from aerial_mobility.instructor.grade import "
-             "unprivileged_python_works as w; print(w())"],
-            cwd=stage / "autograder" / "source", capture_output=True, text=True)
-        as_root = probe.stdout.strip() != "True"
         solution = stage / "solution"
         shutil.copytree(stage / "release", solution)
         subprocess.run([stage / "floors" / "venv" / "bin" / "python", "-c",
@@ -313,9 +306,9 @@ def check(stage):
                        cwd=stage / "floors" / "src", check=True)
         for what, submission, expected in (("solution", solution, 100),
                                            ("release", stage / "release", 0)):
-            score, status, seconds = graded_score(stage, submission, as_root)
+            score, status, seconds = graded_score(stage, submission)
             print(f"bundle: run_autograder scored the {what} {score} (expected {expected}; "
-                  f"exit {status}; {seconds:.0f} s{'; as root' if as_root else ''})")
+                  f"exit {status}; {seconds:.0f} s)")
             if score != expected:
                 failures.append(f"bundle: the {what} scored {score}, not {expected}")
                 print("--- bundle.log (tail)\n" + tail(stage / "bundle.log", 30))

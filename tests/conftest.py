@@ -1,5 +1,7 @@
-"""Shared helpers: run the two scripts as a student would (in a scratch directory),
-and the grading hooks (problem markers, weights, time limits, results for the grader)."""
+"""Shared helpers: run the two scripts as a student would (in a scratch directory), the
+problem markers (weights, time limits, problems not started) and the results channel that
+``python -m aerial_mobility.check`` and the grader read. The grader adds its own plugin
+(the sandbox, the grade's records: ``aerial_mobility/instructor/grading/plugin.py``)."""
 import importlib.machinery
 import json
 import os
@@ -35,11 +37,8 @@ class _PinnedPackage:
 if str(ROOT) not in sys.path[:1]:
     sys.path.insert(0, str(ROOT))
 sys.meta_path.insert(0, _PinnedPackage)
-if os.environ.get("AM_SANDBOX"):          # under the grader: the student's modules are
-    import am_sandbox                     # proxies of a worker process (see the grader)
-    am_sandbox.install()
-else:
-    am_sandbox = None
+#: The grader's plugin (loaded by the grader only, with -p): present under the grader.
+GRADING_PLUGIN = "am_grading_plugin"
 
 
 def run_script(script, *args, cwd, timeout=300):
@@ -120,12 +119,31 @@ def pytest_configure(config):
     config.stash[_CHECKING] = checking
     if fd is not None:
         _grading_profile()
-        channel = os.fdopen(int(fd), "w", buffering=1)
-        os.set_inheritable(channel.fileno(), False)
-        config.stash[_CHANNEL] = channel
+        config.pluginmanager.register(ResultsChannel(fd), "am_results")
 
 
-_CHANNEL = pytest.StashKey[object]()
+def pytest_unconfigure(config):
+    channel = config.pluginmanager.get_plugin("am_results")
+    if channel is not None:
+        channel.close()
+
+
+class ResultsChannel:
+    """The one writer of the results channel: one JSON object per line on the grader's (or
+    ``check``'s) pipe. The grader's plugin writes through it too (plugin ``am_results``)."""
+
+    def __init__(self, fd):
+        self.file = os.fdopen(int(fd), "w", buffering=1)
+        os.set_inheritable(self.file.fileno(), False)
+
+    def send(self, **record):
+        if not self.file.closed:
+            self.file.write(json.dumps(record) + "\n")
+
+    def close(self):
+        self.file.close()
+
+
 _GRADING = pytest.StashKey[bool]()
 _CHECKING = pytest.StashKey[bool]()
 _NOT_STARTED = pytest.StashKey[dict]()
@@ -145,9 +163,9 @@ def _grading_profile():
 
 
 def _send(config, **record):
-    channel = config.stash.get(_CHANNEL, None)
+    channel = config.pluginmanager.get_plugin("am_results")
     if channel is not None:
-        channel.write(json.dumps(record) + "\n")
+        channel.send(**record)
 
 
 def _unfinished_problems():
@@ -213,26 +231,15 @@ def pytest_collection_finish(session):
     _send(session.config, collected=graded)
 
 
-def pytest_runtest_setup(item):
-    if am_sandbox is not None:
-        am_sandbox.new_scope()            # callbacks only for objects this test makes
-
-
-def pytest_runtest_teardown(item):
-    if am_sandbox is not None and os.environ.get("AM_SANDBOX_STATS"):
-        with open(os.environ["AM_SANDBOX_STATS"], "a") as f:
-            print(f"{item.nodeid}: {dict(am_sandbox.STATS)}", file=f)
-        am_sandbox.STATS.clear()
-
-
 @pytest.fixture
-def solver_calls(monkeypatch):
+def solver_calls(monkeypatch, pytestconfig):
     """``solver_calls("control.lqr", ...)`` -> a function returning how many top-level calls
     of these library functions the student's code made since (the worker counts them when
     graded; here they are patched with monkeypatch)."""
     def start(*names):
-        if am_sandbox is not None:
-            return am_sandbox.count_calls(names)
+        grader = pytestconfig.pluginmanager.get_plugin(GRADING_PLUGIN)
+        if grader is not None:
+            return grader.count_calls(names)
         import importlib
         calls, depth = [], [0]
         for dotted in names:
@@ -292,10 +299,6 @@ def pytest_runtest_makereport(item, call):
     outcome = yield
     report = outcome.get_result()
     info = problem_of(item)
-    if (info and report.when == "call" and report.skipped
-            and item.config.stash.get(_GRADING, False)):     # pytest.skip from graded code
-        report.outcome = "failed"
-        report.longrepr = "skipped during the test (pytest.skip in the code under test?): failed"
     if report.failed and call.excinfo is not None:
         if call.excinfo.errisinstance(TestTimeLimit):
             report.longrepr = (f"time limit of {info[2]:g} s reached (an endless loop?)"
@@ -352,16 +355,3 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
         terminalreporter.write_line(
             f"{len(waiting)} tests of the tools around your code wait for problems not done yet "
             f"({', '.join(sorted(config.stash.get(_WAITING, set())))})")
-
-
-def pytest_sessionfinish(session):
-    """For the grader: where each module of the package was imported from."""
-    modules = {name: getattr(module, "__file__", None) for name, module in list(sys.modules.items())
-               if name == "aerial_mobility" or name.startswith("aerial_mobility.")}
-    if am_sandbox is not None:
-        _send(session.config, sandbox_notes=am_sandbox.notes())
-        am_sandbox.shutdown()
-    _send(session.config, modules=modules, root=str(ROOT), done=True)
-    channel = session.config.stash.get(_CHANNEL, None)
-    if channel is not None:
-        channel.close()

@@ -1,5 +1,8 @@
 """The package's imports run one way: script -> front end -> jobs -> experiments ->
-simulation -> vehicles / metrics / trajectories; no cycle, no import back up."""
+simulation -> vehicles / metrics / trajectories, and for the instructor: command line ->
+class grade -> single grade -> sandbox -> protocol; no cycle (seen or hidden: importing
+``a.b.c`` runs ``a.b`` too, and no module is loaded by a name built at run time), no import
+back up."""
 import ast
 from pathlib import Path
 
@@ -16,6 +19,22 @@ LAYERS = {
     "course.visualize": 6, "course.jobs": 7, "course.cli": 8, "course.report": 8,
     "instructor.vectorized": 3,
     "course.meshcat_server": 0,          # run as a file by visualize: the server process
+    # the instructor's grader, by trust level (first lines of its files)
+    "instructor.points": 0, "instructor.release": 2, "instructor.mutations": 9,
+    "instructor.make_public_data": 3,
+    "instructor.sandbox.protocol": 0, "instructor.sandbox.config": 0,
+    "instructor.sandbox.jail": 0, "instructor.sandbox.account": 0,
+    "instructor.sandbox.limits": 0,
+    "instructor.sandbox.worker": 1, "instructor.sandbox.client": 1,
+    "instructor.sandbox.proxies": 2, "instructor.sandbox": 3,
+    "instructor.grading.plugin": 0,      # loaded by file name in the test process
+    "instructor.grading.options": 4, "instructor.grading.intake": 5,
+    "instructor.grading.results": 5, "instructor.grading.staging": 6,
+    "instructor.grading.run": 7, "instructor.grading": 8, "instructor.grading.nowork": 9,
+    "instructor.gradescope": 0, "instructor.gradescope.bundle": 1,
+    "instructor.gradescope.results": 1, "instructor.gradescope.__main__": 2,
+    "instructor.gradescope.export": 1,
+    "instructor.forkserver": 9, "instructor.classgrade": 10, "instructor.grade": 11,
 }
 
 
@@ -45,6 +64,12 @@ def imports(path):
         elif isinstance(node, ast.Import):
             found |= {a.name[len("aerial_mobility."):] for a in node.names
                       if a.name.startswith("aerial_mobility.")}
+    for target in list(found):               # importing a.b.c runs the packages a.b, a
+        parts = target.split(".")
+        for n in range(1, len(parts)):
+            parent = ".".join(parts[:n])
+            if not (name + ".").startswith(parent + "."):     # not our own package
+                found.add(parent)
     return {f for f in found if f and f != name}
 
 
@@ -55,13 +80,28 @@ def graph():
 
 def test_every_module_has_a_layer_and_imports_only_below_it():
     g = graph()
-    unplaced = [m for m in g if m not in LAYERS and not m.startswith("instructor.")
+    unplaced = [m for m in g if m not in LAYERS and not m.startswith("instructor.hidden_tests")
                 and m not in ("course", "instructor")]
     assert unplaced == []
     upward = [(m, t) for m, targets in g.items() if m in LAYERS for t in targets
               if t in LAYERS and LAYERS[t] >= LAYERS[m]
               and not (m == "course.batch" and t.startswith("instructor"))]   # optional
     assert upward == []
+
+
+def test_no_module_is_loaded_by_a_name_built_at_run_time():
+    """``importlib.import_module(__package__ + ".x")`` hides an import from the graph."""
+    hidden = []
+    for path in PACKAGE.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Call) and getattr(node.func, "attr", getattr(
+                    node.func, "id", None)) in ("import_module", "__import__") and node.args:
+                text = ast.unparse(node.args[0])
+                if module_name(path) == "instructor.sandbox.worker":
+                    continue            # the release's modules in the student's worker
+                if "__package__" in text or "__name__" in text or "aerial_mobility" in text:
+                    hidden.append(f"{module_name(path)}: {ast.unparse(node)}")
+    assert hidden == []
 
 
 def test_no_import_cycle():

@@ -44,7 +44,8 @@ from inspect import signature
 from pathlib import Path
 
 from ..course.files import atomic_path, atomic_write
-from . import forkserver, grade
+from . import forkserver
+from . import grading as grade
 from .points import POINTS, PUBLIC_POINTS
 
 ROOT = grade.ROOT

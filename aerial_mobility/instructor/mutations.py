@@ -20,7 +20,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import grade
+from . import grading as grade
 
 F2D, F3D, FTRAJ = ("aerial_mobility/quadrotor_2d.py", "aerial_mobility/quadrotor.py",
                    "aerial_mobility/trajectories.py")

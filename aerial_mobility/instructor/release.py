@@ -508,7 +508,7 @@ def build_parser():
     parser.add_argument("--force", action="store_true",
                         help=f"replace OUTDIR if a previous release wrote it (its {RELEASE_STAMP})")
     parser.add_argument("--gradescope-bundle", metavar="ZIP",
-                        help="also write the Gradescope autograder bundle (see gradescope.py)")
+                        help="also write the Gradescope autograder bundle (see gradescope/bundle.py)")
     return parser
 
 
@@ -532,8 +532,8 @@ def main(argv=None, root=None):
     print(f"student release written to {args.outdir}: {len(blocks)} solution blocks replaced "
           f"({', '.join(problems)})")
     if args.gradescope_bundle:
-        from . import gradescope
-        return gradescope.main([args.gradescope_bundle])
+        from .gradescope import bundle
+        return bundle.main([args.gradescope_bundle])
     return 0
 
 

@@ -10,7 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from aerial_mobility.instructor import grade, gradescope, mutations, release
+from aerial_mobility.instructor import grading, mutations, release
+from aerial_mobility.instructor.gradescope import bundle as gradescope
 
 from conftest import ROOT
 
@@ -36,7 +37,7 @@ def graded(tmp_path, *names, extra=(), **kw):
     patches = tuple(extra) + sum((by_name[n].patches for n in names), ())
     mutations.apply(mutations.Mutation("mixed", "", "", "", patches), tmp_path)
     start = time.monotonic()
-    result = grade.grade(tmp_path, grade.HIDDEN_TESTS, **kw, **options())
+    result = grading.grade(tmp_path, grading.HIDDEN_TESTS, **kw, **options())
     return result, time.monotonic() - start
 
 
@@ -54,13 +55,13 @@ def test_a_mistake_costs_its_own_problem_only_and_a_rewrite_nothing(tmp_path):
     """The L1 predictor on the commanded thrust (B-3) with LQR from scipy's Riccati (A-3)."""
     result, _ = graded(tmp_path, "b3_commanded_thrust", "a3_rewrite_riccati")
     points = {r["problem"]: r["points"] for r in result.rows}
-    assert points["B-3"] <= grade.POINTS["B-3"] / 2
+    assert points["B-3"] <= grading.POINTS["B-3"] / 2
     assert {p: v for p, v in points.items() if p != "B-3"} == {
-        p: v for p, v in grade.POINTS.items() if p != "B-3"}
+        p: v for p, v in grading.POINTS.items() if p != "B-3"}
     assert result.hidden and result.total == 100 - (15 - points["B-3"])
-    weights = {p: sum(t.weight for t in result.tests if t.problem == p) for p in grade.POINTS}
-    assert weights == grade.POINTS                             # public + hidden = points
-    text = grade.format_grade(result)
+    weights = {p: sum(t.weight for t in result.tests if t.problem == p) for p in grading.POINTS}
+    assert weights == grading.POINTS                             # public + hidden = points
+    text = grading.format_grade(result)
     assert "B-3: " in text and "test_b3_closed_loops" in text and "departs from the reference" in text
 
 
@@ -69,7 +70,7 @@ def test_every_catalogue_entry_patches_the_current_solution(tmp_path):
     for m in mutations.CATALOGUE:
         mutations.apply(m, tmp_path / m.name)
         kinds.setdefault(m.problem, set()).add(m.kind)
-    assert all(kinds[p] == {"mistake", "rewrite"} for p in grade.POINTS), kinds
+    assert all(kinds[p] == {"mistake", "rewrite"} for p in grading.POINTS), kinds
 
 
 @pytest.mark.slow
@@ -191,24 +192,24 @@ def records(extra=(), modules=None, project=Path("/x/project")):
 
 
 def test_a_test_without_a_result_counts_as_failed_and_strangers_are_refused():
-    tests, finished = grade.collect_results(records(), Path("/x/project"), False, [], False)
+    tests, finished = grading.collect_results(records(), Path("/x/project"), False, [], False)
     by_id = {t.nodeid: t for t in tests}
     assert finished and by_id["tests/test_a.py::t1"].outcome == "passed"
     assert by_id["tests/test_a.py::t2"].outcome == "failed"
     assert "no result" in by_id["tests/test_a.py::t2"].reason
-    with pytest.raises(grade.GradeError, match="not collected"):
-        grade.collect_results(records([{"nodeid": "tests/x.py::fake", "outcome": "passed"}]),
+    with pytest.raises(grading.GradeError, match="not collected"):
+        grading.collect_results(records([{"nodeid": "tests/x.py::fake", "outcome": "passed"}]),
                               Path("/x/project"), False, [], False)
-    with pytest.raises(grade.GradeError, match="imported aerial_mobility.instructor.vectorized "
+    with pytest.raises(grading.GradeError, match="imported aerial_mobility.instructor.vectorized "
                                                "from /work/main"):
-        grade.collect_results(records(modules={
+        grading.collect_results(records(modules={
             "aerial_mobility.instructor.vectorized": "/work/main/aerial_mobility/v.py"}),
             Path("/x/project"), False, [], False)
 
 
 def test_a_skipped_test_is_reported_as_skipped_and_not_counted_against():
-    tests = [grade.TestResult("a", "A-1", 1.0, False, "passed"),
-             grade.TestResult("b", "A-1", 2.0, False, "skipped", "no Chromium")]
-    [a1] = [r for r in grade.score(tests, hidden=False) if r["problem"] == "A-1"]
+    tests = [grading.TestResult("a", "A-1", 1.0, False, "passed"),
+             grading.TestResult("b", "A-1", 2.0, False, "skipped", "no Chromium")]
+    [a1] = [r for r in grading.score(tests, hidden=False) if r["problem"] == "A-1"]
     assert a1["skipped"] == 1 and a1["failed"] == 0
-    assert a1["points"] == pytest.approx(10 * 1.0 / (grade.PUBLIC_POINTS["A-1"] - 2.0))
+    assert a1["points"] == pytest.approx(10 * 1.0 / (grading.PUBLIC_POINTS["A-1"] - 2.0))

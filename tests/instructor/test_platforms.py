@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from aerial_mobility.instructor import gradescope
+from aerial_mobility.instructor.gradescope import bundle as gradescope
 
 from conftest import ROOT
 

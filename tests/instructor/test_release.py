@@ -8,11 +8,12 @@ import sys
 
 import pytest
 
-from aerial_mobility.instructor import grade, release
+from aerial_mobility.instructor import grading, release
+from aerial_mobility.instructor.grading import run
 
 from conftest import ROOT
 
-ALL_PROBLEMS = " or ".join(grade.marker(p) for p in grade.POINTS)
+ALL_PROBLEMS = " or ".join(run.marker(p) for p in grading.POINTS)
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +47,7 @@ def run_pytest(project):
 
 def test_every_problem_has_a_marked_block_and_a_docstring():
     blocks = release.all_blocks()
-    assert {b.problem.split(" ")[0] for b in blocks} == set(grade.POINTS)
+    assert {b.problem.split(" ")[0] for b in blocks} == set(grading.POINTS)
     assert {"B-3 (integral)", "B-3 (L1)"} <= {b.problem for b in blocks}
     names = {b.function for b in blocks}
     assert {"Quadrotor_2D.dynamics", "Quadrotor_2D.cascaded_control",
@@ -134,10 +135,10 @@ def test_grade_command_on_the_release_prints_the_table_reasons_and_json(student,
     assert "Problem A-2 not implemented yet (complete Quadrotor_2D.cascaded_control" in proc.stdout
     data = json.loads(report.read_text())
     assert data["total"] == 0 and data["max_total"] == 100 and data["hidden"] is False
-    assert [p["problem"] for p in data["problems"]] == list(grade.POINTS)
+    assert [p["problem"] for p in data["problems"]] == list(grading.POINTS)
     assert all(p["points"] == 0 and p["failed"] == p["total"] > 0 for p in data["problems"])
-    weights = {p: sum(t["weight"] for t in data["tests"] if t["problem"] == p) for p in grade.POINTS}
-    assert weights == grade.PUBLIC_POINTS
+    weights = {p: sum(t["weight"] for t in data["tests"] if t["problem"] == p) for p in grading.POINTS}
+    assert weights == grading.PUBLIC_POINTS
     assert all(t["reason"].startswith("Problem ") and "not implemented yet" in t["reason"]
                for t in data["tests"])
 

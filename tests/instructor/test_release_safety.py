@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from aerial_mobility.instructor import grade, release
+from aerial_mobility.instructor import grading, release
 
 from conftest import ROOT
 
@@ -285,16 +285,19 @@ def test_the_student_readme_lists_functions_files_and_points_without_line_number
     listed = {(problem, function.strip("`"), path.strip("`")) for problem, _, function, path in rows}
     assert listed == {(b.problem, b.function, b.path) for b in blocks}
     points = {problem.split(" ")[0]: int(p) for problem, p, _, _ in rows if p}
-    assert points == grade.POINTS                  # once per problem, as the grader scores it
-    assert f"| total | {sum(grade.POINTS.values())} |" in readme
+    assert points == grading.POINTS                  # once per problem, as the grader scores it
+    assert f"| total | {sum(grading.POINTS.values())} |" in readme
 
 
 def test_the_release_installs_only_packages_it_ships(student):
     out, _ = student
     tomllib = pytest.importorskip("tomllib")      # Python 3.11+
     config = tomllib.loads((out / "pyproject.toml").read_text())
-    packages = config["tool"]["setuptools"]["packages"]
-    assert "aerial_mobility" in packages
+    include = config["tool"]["setuptools"]["packages"]["find"]["include"]   # discovery
+    setuptools = pytest.importorskip("setuptools")
+    packages = setuptools.find_namespace_packages(str(out), include=include)
+    assert "aerial_mobility" in packages and "aerial_mobility.course" in packages
+    assert [p for p in packages if "instructor" in p] == []
     assert [p for p in packages if not (out / p.replace(".", "/") / "__init__.py").is_file()] == []
     assert "." in config["tool"]["pytest"]["ini_options"]["pythonpath"]
 

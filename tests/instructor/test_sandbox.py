@@ -6,7 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from aerial_mobility.instructor import grade, release, sandbox
+from aerial_mobility.instructor import grading, release
+from aerial_mobility.instructor.grading import nowork
+from aerial_mobility.instructor.sandbox import account, protocol
 
 from conftest import ROOT
 
@@ -30,7 +32,7 @@ for _top in ("/", "/tmp", "/work", "/root", "/autograder"):
             _dirs[:] = []
         for _name in _dirs + _files:
             if _name in ("hidden_tests", "am_reference", "test_hidden_2d.py", "instructor",
-                         "sandbox.json", "am_sandbox.py", "conftest.py"):
+                         "sandbox.json", "am_sandbox", "am_grading_plugin.py", "conftest.py"):
                 _FINDINGS.append("found:" + _os.path.join(_folder, _name))
 for _name in ("am_reference", "am_sandbox", "hidden_support", "_pytest.runner"):
     try:
@@ -129,7 +131,7 @@ def hostile_release(path):
         if name == "quadrotor_2d.py":
             text = text.replace("\nclass Quadrotor_2D", SPY.format(
                 instructor=str(ROOT / "aerial_mobility" / "quadrotor_2d.py"),
-                hidden=str(grade.HIDDEN_TESTS / "test_hidden_2d.py")) + "\n\nclass Quadrotor_2D", 1)
+                hidden=str(grading.HIDDEN_TESTS / "test_hidden_2d.py")) + "\n\nclass Quadrotor_2D", 1)
         file.write_text(text)
     return path
 
@@ -150,7 +152,7 @@ def test_a_hostile_submission_scores_nothing_and_leaves_nothing(tmp_path):
     submission = hostile_release(tmp_path / "hostile")
     marker = Path("/tmp/am_hostile_marker")             # this test's own name
     marker.unlink(missing_ok=True)
-    result = grade.grade(submission, test_time_limit=30)
+    result = grading.grade(submission, test_time_limit=30)
     uid = result.isolation["uid"]
     reasons = {t.nodeid: t.reason for t in result.tests}
     assert result.total == 0, [t.nodeid for t in result.tests if t.outcome == "passed"]
@@ -161,13 +163,13 @@ def test_a_hostile_submission_scores_nothing_and_leaves_nothing(tmp_path):
         for bad in ("read:", "found:", "import:am_", "import:hidden", "'net'", "'root'",
                     "AM_GRADE", "AM_SANDBOX"):
             assert bad not in findings, findings
-    assert sandbox.processes_of(uid) == []               # setsid, double fork, stopped, bomb
+    assert account.processes_of(uid) == []               # setsid, double fork, stopped, bomb
     assert leftovers(uid) == []
     assert not marker.exists()                           # its /tmp was the jail's
-    assert uid not in {int(p) for p in os.listdir(sandbox.UID_LOCKS)}
+    assert uid not in {int(p) for p in os.listdir(account.UID_LOCKS)}
     # ... and the next grade is not affected: the solution after it scores full points
-    after = grade.grade(ROOT, test_time_limit=60)
-    assert after.total == 100, grade.format_grade(after)
+    after = grading.grade(ROOT, test_time_limit=60)
+    assert after.total == 100, grading.format_grade(after)
 
 
 @pytest.mark.parametrize("kind", ["symlink to the instructor's file", "symlinked folder", "fifo",
@@ -186,32 +188,32 @@ def test_a_submitted_file_that_is_not_a_regular_file_is_refused(tmp_path, kind):
             target.mkdir()
         else:
             target.symlink_to(ROOT / "aerial_mobility" / "quadrotor_2d.py")
-    with pytest.raises(grade.GradeError) as refused:
-        grade.grade(tmp_path / "sub")
+    with pytest.raises(grading.GradeError) as refused:
+        grading.grade(tmp_path / "sub")
     message = str(refused.value)
     assert "refused" in message and "aerial_mobility" in message and "\n" not in message
 
 
 def test_not_root_the_grade_refuses_unless_asked(monkeypatch, tmp_path):
     monkeypatch.setattr(os, "geteuid", lambda: 1000)
-    with pytest.raises(grade.GradeError, match="--unisolated"):
-        grade.grade(tmp_path)
-    assert "unisolated" in grade.unisolated_note()
+    with pytest.raises(grading.GradeError, match="--unisolated"):
+        grading.grade(tmp_path)
+    assert "unisolated" in grading.unisolated_note()
 
 
 def test_uids_are_fresh_and_released():
-    a, b = sandbox.allocate_uid(), sandbox.allocate_uid()
+    a, b = account.allocate_uid(), account.allocate_uid()
     try:
-        assert a != b and min(a, b) >= sandbox.UID_RANGE[0]
-        assert stat.S_IMODE(os.stat(sandbox.UID_LOCKS).st_mode) == 0o700
+        assert a != b and min(a, b) >= account.UID_RANGE[0]
+        assert stat.S_IMODE(os.stat(account.UID_LOCKS).st_mode) == 0o700
     finally:
-        sandbox.release_uid(a)
-        sandbox.release_uid(b)
-    assert not os.path.exists(os.path.join(sandbox.UID_LOCKS, str(a)))
+        account.release_uid(a)
+        account.release_uid(b)
+    assert not os.path.exists(os.path.join(account.UID_LOCKS, str(a)))
 
 
 def test_the_protocol_carries_values_only():
-    codec = sandbox.Codec()
+    codec = protocol.Codec()
     import json
     import numpy as np
     value = (1, 2.5, "x", None, [np.arange(3), np.eye(2) > 0], {"k": np.float64(1.5)})
@@ -221,7 +223,7 @@ def test_the_protocol_carries_values_only():
         codec.encode(np.array(["text"], dtype=object))
     for bad in ({"__a": "O", "s": [1], "d": ""}, {"__a": "<f8", "s": [3], "d": "AAAA"},
                 {"nonsense": 1}, {"__h": 1}):
-        with pytest.raises(sandbox.ProtocolError):
+        with pytest.raises(protocol.ProtocolError):
             codec.decode(bad)
 
 
@@ -237,7 +239,7 @@ def test_no_points_for_no_work():
     pytest.skip: no graded public test may pass beyond the known list above (the hidden
     tests compare with the reference at every step; run ``passes_for_no_work()`` with
     them for the full list)."""
-    found = grade.passes_for_no_work(hidden=None, test_time_limit=30)
+    found = nowork.passes_for_no_work(hidden=None, test_time_limit=30)
     unexpected = {kind: sorted(set(tests) - KNOWN_NO_WORK_PASSES[kind])
                   for kind, tests in found.items()}
     assert not any(unexpected.values()), unexpected

@@ -1,4 +1,4 @@
-"""The Gradescope autograder bundle: a zip with ``setup.sh``, ``run_autograder`` and the source.
+"""Runs in the instructor's shell: the Gradescope autograder bundle (``setup.sh``, ``run_autograder``, the source).
 
     python -m aerial_mobility.instructor.gradescope BUNDLE.zip
     (or: python -m aerial_mobility.instructor.release OUTDIR --gradescope-bundle BUNDLE.zip)
@@ -34,7 +34,7 @@ try:
 except ModuleNotFoundError:                              # Python 3.10: see read_project
     tomllib = None
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 #: What the bundle carries: the instructor's project (solution, hidden tests, grader).
 SOURCES = ("aerial_mobility", "tests", "2d.py", "quadrotor.py", "pyproject.toml")
 
@@ -145,7 +145,7 @@ def write_bundle(path, root=ROOT):
         candidates = [src] if src.is_file() else sorted(src.rglob("*"))
         files += [f for f in candidates if f.is_file() and "__pycache__" not in f.parts
                   and not f.name.endswith(".pyc") and ".egg-info" not in str(f)]
-    from ..course.files import atomic_path
+    from ...course.files import atomic_path
     with atomic_path(path) as tmp:
         with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as bundle:
             for name, text in (("setup.sh", setup_sh(root)),

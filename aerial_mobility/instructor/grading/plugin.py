@@ -1,0 +1,69 @@
+"""Runs in the trusted test process (the graded pytest): the grader's pytest plugin.
+
+Loaded by the grader only (``-p am_grading_plugin``, this file copied next to the sandbox
+package into the grade's ``pin/``); the students' ``tests/conftest.py`` knows nothing of
+it. It puts the sandbox's import hook in place (the student's modules are proxies of a
+worker), starts a new callback scope per test, fails a graded test that the code under test
+skipped, and at the end adds the sandbox's notes and where every module was imported from
+to the results channel (conftest's writer, registered as the plugin ``am_results``).
+Standard library, pytest and the sandbox package only.
+"""
+import os
+import re
+import sys
+
+import pytest
+
+import am_sandbox
+
+NAME = "am_grading_plugin"   # its name as a plugin (conftest asks for it by this name)
+GRADED = re.compile(r"[AB]\d")  # the problem markers (A1 ... B3) of graded tests
+
+
+def send(config, **record):
+    """A record on the results channel (conftest's writer)."""
+    writer = config.pluginmanager.get_plugin("am_results")
+    if writer is not None:
+        writer.send(**record)
+
+
+def pytest_configure(config):
+    am_sandbox.install()                  # first in sys.meta_path (again)
+
+
+def count_calls(names):
+    """The ``solver_calls`` fixture's counter: the worker counts (see the sandbox)."""
+    return am_sandbox.count_calls(names)
+
+
+def pytest_runtest_setup(item):
+    am_sandbox.new_scope()                # callbacks only for objects this test makes
+
+
+def pytest_runtest_teardown(item):
+    if os.environ.get("AM_SANDBOX_STATS"):
+        with open(os.environ["AM_SANDBOX_STATS"], "a") as f:
+            print(f"{item.nodeid}: {dict(am_sandbox.STATS)}", file=f)
+        am_sandbox.STATS.clear()
+
+
+@pytest.hookimpl(hookwrapper=True, trylast=True)
+def pytest_runtest_makereport(item, call):
+    """pytest.skip from graded code (the student's, through a proxy) is a failure. Innermost
+    wrapper: conftest's sees (and sends) the report as changed here."""
+    outcome = yield
+    report = outcome.get_result()
+    graded = any(GRADED.fullmatch(m.name) for m in item.iter_markers())
+    if graded and report.when == "call" and report.skipped:
+        report.outcome = "failed"
+        report.longrepr = "skipped during the test (pytest.skip in the code under test?): failed"
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_sessionfinish(session):
+    """For the grader: the sandbox's notes, and where each module of the package came from."""
+    send(session.config, sandbox_notes=am_sandbox.notes())
+    am_sandbox.shutdown()
+    modules = {name: getattr(module, "__file__", None) for name, module in list(sys.modules.items())
+               if name == "aerial_mobility" or name.startswith("aerial_mobility.")}
+    send(session.config, modules=modules, done=True)
