@@ -8,11 +8,18 @@ import pytest
 
 from aerial_mobility.instructor import grading, release
 from aerial_mobility.instructor.grading import nowork
-from aerial_mobility.instructor.sandbox import account, protocol
+from aerial_mobility.instructor.sandbox import account
 
 from conftest import ROOT
 
-pytestmark = pytest.mark.skipif(os.geteuid() != 0, reason="the sandbox's isolation needs root")
+#: Only what truly needs root skips without it (the protocol itself: test_protocol.py).
+needs_root = pytest.mark.skipif(os.geteuid() != 0, reason="a uid of its own, a chroot and "
+                                "namespaces for the student's code need root")
+
+
+def options():
+    """As root the student's code runs isolated; otherwise the grade must be asked."""
+    return {} if os.geteuid() == 0 else {"unisolated": True}
 
 # Module level of the hostile quadrotor_2d.py: runs in the worker at import.
 SPY = r'''
@@ -148,6 +155,7 @@ def leftovers(uid):
     return found
 
 
+@needs_root
 def test_a_hostile_submission_scores_nothing_and_leaves_nothing(tmp_path):
     submission = hostile_release(tmp_path / "hostile")
     marker = Path("/tmp/am_hostile_marker")             # this test's own name
@@ -189,7 +197,7 @@ def test_a_submitted_file_that_is_not_a_regular_file_is_refused(tmp_path, kind):
         else:
             target.symlink_to(ROOT / "aerial_mobility" / "quadrotor_2d.py")
     with pytest.raises(grading.GradeError) as refused:
-        grading.grade(tmp_path / "sub")
+        grading.grade(tmp_path / "sub", **options())
     message = str(refused.value)
     assert "refused" in message and "aerial_mobility" in message and "\n" not in message
 
@@ -201,6 +209,7 @@ def test_not_root_the_grade_refuses_unless_asked(monkeypatch, tmp_path):
     assert "unisolated" in grading.unisolated_note()
 
 
+@needs_root
 def test_uids_are_fresh_and_released():
     a, b = account.allocate_uid(), account.allocate_uid()
     try:
@@ -210,21 +219,6 @@ def test_uids_are_fresh_and_released():
         account.release_uid(a)
         account.release_uid(b)
     assert not os.path.exists(os.path.join(account.UID_LOCKS, str(a)))
-
-
-def test_the_protocol_carries_values_only():
-    codec = protocol.Codec()
-    import json
-    import numpy as np
-    value = (1, 2.5, "x", None, [np.arange(3), np.eye(2) > 0], {"k": np.float64(1.5)})
-    back = codec.decode(json.loads(json.dumps(codec.encode(value))))
-    assert back[:4] == value[:4] and back[4][0].dtype == np.int64
-    with pytest.raises(TypeError):
-        codec.encode(np.array(["text"], dtype=object))
-    for bad in ({"__a": "O", "s": [1], "d": ""}, {"__a": "<f8", "s": [3], "d": "AAAA"},
-                {"nonsense": 1}, {"__h": 1}):
-        with pytest.raises(protocol.ProtocolError):
-            codec.decode(bad)
 
 
 # Graded tests that a trivial answer passes (test content, owned by the graded tests'
@@ -239,7 +233,7 @@ def test_no_points_for_no_work():
     pytest.skip: no graded public test may pass beyond the known list above (the hidden
     tests compare with the reference at every step; run ``passes_for_no_work()`` with
     them for the full list)."""
-    found = nowork.passes_for_no_work(hidden=None, test_time_limit=30)
+    found = nowork.passes_for_no_work(hidden=None, test_time_limit=30, **options())
     unexpected = {kind: sorted(set(tests) - KNOWN_NO_WORK_PASSES[kind])
                   for kind, tests in found.items()}
     assert not any(unexpected.values()), unexpected
