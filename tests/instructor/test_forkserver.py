@@ -39,23 +39,22 @@ def gone(pid, seconds=60):
     return False
 
 
-def test_an_isolated_launch_has_the_path_of_a_fresh_isolated_interpreter(server, tmp_path):
+def test_a_launch_has_the_path_of_a_fresh_interpreter(server, tmp_path):
     import json
-    env = dict(os.environ, PYTHONPATH=str(tmp_path / "not on the path"))
-    real = launch(sys.executable, "-I", "-c", SHOW, cwd=tmp_path, env=env)
-    served = launch(server.python, "-I", "-c", SHOW, cwd=tmp_path, env=env)
+    env = dict(os.environ, PYTHONPATH=str(tmp_path / "on the path"))
+    real = launch(sys.executable, "-c", SHOW, cwd=tmp_path, env=env)
+    served = launch(server.python, "-c", SHOW, cwd=tmp_path, env=env)
     assert real.returncode == served.returncode == 0, served.stderr
     real_path, real_numpy = json.loads(real.stdout)
     served_path, served_numpy = json.loads(served.stdout)
-    assert served_path == real_path and str(tmp_path) not in " ".join(served_path)
+    assert served_path == real_path and served_path[:2] == ["", str(tmp_path / "on the path")]
     assert (real_numpy, served_numpy) == (False, True)       # served: the imports shared
-    plain = launch(server.python, "-c", SHOW, cwd=tmp_path, env=env)
-    path, _ = json.loads(plain.stdout)
-    assert path[:2] == ["", str(tmp_path / "not on the path")]   # -c without -I: as python
+    isolated = launch(server.python, "-I", "-c", SHOW, cwd=tmp_path, env=env)
+    assert json.loads(isolated.stdout)[1] is False           # -I: a fresh interpreter
 
 
 def test_exit_status_and_signals_are_the_runs(server, tmp_path):
-    assert launch(server.python, "-I", "-c", "raise SystemExit(7)").returncode == 7
+    assert launch(server.python, "-c", "raise SystemExit(7)").returncode == 7
     killed = launch(server.python, "-c", "import os, signal; os.kill(os.getpid(), 15)")
     assert killed.returncode == -signal.SIGTERM
 
@@ -64,7 +63,7 @@ def test_a_run_dies_with_its_launcher(server, tmp_path):
     pidfile = tmp_path / "pid"
     launcher = textwrap.dedent(f"""
         import subprocess, time
-        subprocess.Popen([{server.python!r}, "-I", "-c",
+        subprocess.Popen([{server.python!r}, "-c",
                           "import os, time; open({str(pidfile)!r}, 'w').write(str(os.getpid()));"
                           " time.sleep(600)"], start_new_session=True)
         time.sleep(600)

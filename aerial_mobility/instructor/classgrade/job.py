@@ -13,7 +13,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .. import grade as grading
+from .. import grading
 from ..points import POINTS, PUBLIC_POINTS
 
 # The statuses, most severe first: a submission gets the first rule that applies.
@@ -138,10 +138,11 @@ def rescore(tests, hidden):
     return problems, round(sum(r["points"] for r in rows), 2)
 
 
-def grade_kwargs(options):
-    """The single grade's options for the class's ``options`` (every one it takes)."""
-    return {"hidden": options["hidden"], "unisolated": options["unisolated"],
-            "time_limit": options["time_limit"], "test_time_limit": options["test_time_limit"]}
+def grade_options(options):
+    """The single grade's :class:`grading.GradeOptions` for the class's ``options``."""
+    return grading.GradeOptions(hidden=options["hidden"], unisolated=options["unisolated"],
+                                time_limit=options["time_limit"],
+                                test_time_limit=options["test_time_limit"])
 
 
 def grade_one(sub, inspection, options):
@@ -160,7 +161,7 @@ def grade_one(sub, inspection, options):
         inspection = inspect(sub, options["key"], staging)   # what is graded is what is hashed
         if inspection.error:
             return record_of(sub, inspection, GRADER_ERROR, inspection.error, hidden=hidden)
-        result = grading.grade(staging, **grade_kwargs(options))
+        result = grading.grade_with(staging, grade_options(options))
     except grading.GradeError as exc:
         seconds = time.monotonic() - start
         if seconds >= options["time_limit"]:        # stopped before the tests were collected
