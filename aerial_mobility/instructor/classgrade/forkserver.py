@@ -17,9 +17,11 @@ monitor) becomes that process: the client's uid, gid, groups, limits, umask, dir
 environment and descriptors, a path built as a fresh interpreter builds it (and its
 ``sitecustomize``), default signal handlers; then it runs ``-m module``, ``-c code`` or a
 script as ``__main__``. The client relays signals to it and exits with its status; the
-client dies with the process that launched it (its parent-death signal), and when the
-client dies (the grade killed its process group, or its launcher died) the monitor kills
-the runner's process group; when the runner ends, whatever it left in its group is killed.
+client passes SIGTERM on and, if the run has not ended 10 s later, ends; its parent-death
+signal is SIGTERM (when its launcher dies, the run is told as it would be if it were the
+launcher's own child with that signal, and may clean up). When the client dies (the grade
+killed its process group, or it gave up) the monitor kills the runner's process group;
+when the runner ends, whatever it left in its group is killed.
 Anything else (other interpreter options, a server that is gone) makes the client
 ``exec`` the real interpreter: a launch never fails for want of the server. So the
 sandbox's worker (``python -I``, which checks that its parent is its test process) is
@@ -61,13 +63,13 @@ if not (args[:2] == ["-m", "pytest"] or args[:1] == ["-c"] and len(args) > 1
         or args and args[0].endswith(".py") and not args[0].startswith("-")):
     real()
 parent = os.getppid()
-try:                                          # dies with its launcher, and so does the run
-    import ctypes
-    ctypes.CDLL(None).prctl(1, int(signal.SIGKILL), 0, 0, 0)
+try:                                          # SIGTERM when its launcher dies: passed on to
+    import ctypes                             # the run, which ends (see forward)
+    ctypes.CDLL(None).prctl(1, int(signal.SIGTERM), 0, 0, 0)
 except (OSError, AttributeError):
     pass
 if os.getppid() != parent:
-    os._exit(137)
+    os._exit(143)
 try:
     conn = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     conn.connect(SOCKET)
@@ -99,6 +101,11 @@ def forward(signum, frame):
         os.kill(pid, signum)
     except OSError:
         pass
+    if signum == signal.SIGTERM:              # the run has 10 s to end on its own (clean
+        signal.alarm(10)                      # up); then this client ends, and the monitor
+def give_up(signum, frame):                   # kills the run's process group
+    os._exit(143)
+signal.signal(signal.SIGALRM, give_up)
 for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP, signal.SIGQUIT, signal.SIGUSR1,
             signal.SIGUSR2):
     signal.signal(sig, forward)
