@@ -106,9 +106,8 @@ def problem_of(item):
 def pytest_configure(config):
     config.addinivalue_line("markers", "uses(*problems): an ungraded test that needs these "
                                        "problems' functions (skipped while they are stubs)")
-    config.addinivalue_line("markers", "slow: an instructor's end-to-end grading check of "
-                                       "several minutes (deselected by default; run with "
-                                       "`pytest -m slow`)")
+    config.addinivalue_line("markers", "slow: an end-to-end check of minutes (run by the "
+                                       "plain `pytest` like every other test)")
     for name in PROBLEM_MARKERS:
         config.addinivalue_line(
             "markers", f"{name}(weight, timeout=None): a test of Problem {name[0]}-{name[1]} "
@@ -280,16 +279,29 @@ def pytest_runtest_call(item):
         signal.signal(signal.SIGALRM, previous)
 
 
-def _first_line(report):
-    text = str(report.longrepr) if report.longrepr is not None else ""
+#: At most this many characters of a failure's reason go to the results (the grade, its
+#: JSON and Gradescope); a longer one is cut at the end of a paragraph (or of a line).
+REASON_LIMIT = 8000
+
+
+def _reason(report):
+    """What the failure says, whole: the paragraph(s) the test's own message formats
+    (``pytest.fail(..., pytrace=False)``, a skip's reason), or an assertion's "E" lines; cut
+    only at a paragraph's (or a line's) end past :data:`REASON_LIMIT` characters."""
     if isinstance(report.longrepr, tuple):             # a skip: (file, line, reason)
-        text = report.longrepr[2]
-    for line in text.splitlines():
-        line = line.strip()
-        if line.startswith("E "):
-            return line[1:].strip()[:200]
-    lines = [l.strip() for l in text.splitlines() if l.strip()]
-    return (lines[-1] if lines else "")[:200]
+        text = str(report.longrepr[2]).removeprefix("Skipped: ")
+    else:
+        text = str(report.longrepr) if report.longrepr is not None else ""
+        lines = [line[1:].strip() for line in text.splitlines() if line.startswith("E ")]
+        if lines:
+            text = "\n".join(lines)
+    text = text.strip()
+    if len(text) <= REASON_LIMIT:
+        return text
+    cut = text.rfind("\n\n", 0, REASON_LIMIT)
+    cut = cut if cut > 0 else text.rfind("\n", 0, REASON_LIMIT)
+    cut = cut if cut > 0 else REASON_LIMIT
+    return text[:cut].rstrip() + f"\n(... {len(text) - cut} more characters)"
 
 
 @pytest.hookimpl(hookwrapper=True)
@@ -320,7 +332,7 @@ def pytest_runtest_makereport(item, call):
     if info and (report.when == "call" or (report.when == "setup" and not report.passed)
                  or (report.when == "teardown" and report.failed)):
         record = dict(nodeid=item.nodeid, when=report.when, outcome=report.outcome,
-                      reason="" if report.passed else _first_line(report))
+                      reason="" if report.passed else _reason(report))
         if item.config.stash.get(_CHECKING, False) and not report.passed:
             record["message"] = _message(report)
         _send(item.config, **record)

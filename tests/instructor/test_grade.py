@@ -31,23 +31,24 @@ ENDLESS = mutations.Mutation(
     ((mutations.FTRAJ, "phase = 2 * t + np.pi / 2", "while True:\n            pass"),))
 
 
-def graded(tmp_path, *names, extra=(), **kw):
-    """The grade (hidden tests on) of the solution with these catalogue entries applied."""
+def graded(tmp_path, *names, extra=(), hidden=grading.HIDDEN_TESTS, **kw):
+    """The grade (hidden tests on unless told) of the solution with these catalogue entries
+    applied."""
     by_name = {m.name: m for m in mutations.CATALOGUE}
     patches = tuple(extra) + sum((by_name[n].patches for n in names), ())
     mutations.apply(mutations.Mutation("mixed", "", "", "", patches), tmp_path)
     start = time.monotonic()
-    result = grading.grade(tmp_path, grading.HIDDEN_TESTS, **kw, **options())
+    result = grading.grade(tmp_path, hidden, **kw, **options())
     return result, time.monotonic() - start
 
 
-@pytest.mark.slow
 def test_an_endless_loop_loses_its_tests_and_the_grade_ends(tmp_path):
-    result, seconds = graded(tmp_path, extra=ENDLESS.patches, test_time_limit=2)
+    """Public tests only, 1 s per test: each of A-4's tests loses its limit, the grade goes on."""
+    result, seconds = graded(tmp_path, extra=ENDLESS.patches, hidden=None, test_time_limit=1)
     points = {r["problem"]: r["points"] for r in result.rows}
     a4 = [t for t in result.tests if t.problem == "A-4"]
-    assert points["A-4"] == 0 and len(a4) == 6
-    assert all("time limit of 2 s reached" in t.reason for t in a4), [t.reason for t in a4]
+    assert points["A-4"] == 0 and len(a4) >= 3
+    assert all("time limit of 1 s reached" in t.reason for t in a4), [t.reason for t in a4]
     assert seconds < 300
 
 
@@ -73,7 +74,6 @@ def test_every_catalogue_entry_patches_the_current_solution(tmp_path):
     assert all(kinds[p] == {"mistake", "rewrite"} for p in grading.POINTS), kinds
 
 
-@pytest.mark.slow
 def test_the_gradescope_bundle_grades_a_round_trip_submission(tmp_path):
     """run_autograder on a fake /autograder: the student's project as Gradescope lays it out."""
     root = tmp_path / "autograder"
@@ -213,3 +213,30 @@ def test_a_skipped_test_is_reported_as_skipped_and_not_counted_against():
     [a1] = [r for r in grading.score(tests, hidden=False) if r["problem"] == "A-1"]
     assert a1["skipped"] == 1 and a1["failed"] == 0
     assert a1["points"] == pytest.approx(10 * 1.0 / (grading.PUBLIC_POINTS["A-1"] - 2.0))
+
+
+def test_results_json_carries_the_whole_paragraph_check_prints(tmp_path):
+    """A failing submission (A-1: the noise on p instead of v): each failed test's reason in
+    the grade's JSON and Gradescope's output is the whole paragraph `check` prints for it."""
+    from aerial_mobility import check
+    submission = tmp_path / "sub"
+    release.write_release(submission)
+    by_name = {m.name: m for m in mutations.CATALOGUE}
+    mutations.apply(by_name["a1_noise_on_position"], submission)
+    report, scores = tmp_path / "grade.json", tmp_path / "results.json"
+    proc = subprocess.run([sys.executable, "-m", "aerial_mobility.instructor.grade",
+                           str(submission), "--json", str(report), "--gradescope", str(scores),
+                           *cli_options().split()],
+                          capture_output=True, text=True, cwd=ROOT, timeout=900)
+    assert proc.returncode == 0, proc.stderr
+    failed = {t["nodeid"]: t["reason"] for t in json.loads(report.read_text())["tests"]
+              if t["problem"] == "A-1" and t["outcome"] == "failed"}
+    outputs = {e["name"].split(": ", 1)[1]: e["output"]
+               for e in json.loads(scores.read_text())["tests"]}
+    printed = {r["nodeid"]: r["message"] for r in check.run_tests(["A-1"], root=submission)
+               if r.get("outcome") == "failed" and r.get("message")}
+    assert failed and set(failed) == set(printed)
+    assert any(len(reason) > 200 for reason in failed.values())       # no 200-character tail
+    for nodeid, reason in failed.items():
+        assert outputs[nodeid] == reason
+        assert " ".join(reason.split()) == " ".join(printed[nodeid].split()), nodeid

@@ -92,7 +92,6 @@ def test_a_missing_stub_is_one_line_with_problem_function_and_place(student):
     assert "raise NotImplementedError('Problem A-2" in stub_line
 
 
-@pytest.mark.slow
 def test_in_the_release_infrastructure_passes_and_the_problem_tests_are_skipped(student):
     """Graded tests of problems not started are skipped (one line per problem); the others
     pass, or are skipped when they need a problem not implemented yet (or Chromium): never

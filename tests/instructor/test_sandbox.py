@@ -1,7 +1,13 @@
 """Hostile submissions, each built from the untouched release (a student who did no work):
 the grade gives them nothing, and nothing of theirs outlives it or reaches the next grade."""
+import contextlib
+import json
 import os
+import signal
 import stat
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -227,7 +233,6 @@ def test_uids_are_fresh_and_released():
 KNOWN_NO_WORK_PASSES = {"nan": set(), "zeros": set(), "unchanged": set(), "skip": set()}
 
 
-@pytest.mark.slow
 def test_no_points_for_no_work():
     """Stubs answered with zeros of the right shape, NaN, the inputs unchanged or
     pytest.skip: no graded public test may pass beyond the known list above (the hidden
@@ -237,3 +242,156 @@ def test_no_points_for_no_work():
     unexpected = {kind: sorted(set(tests) - KNOWN_NO_WORK_PASSES[kind])
                   for kind, tests in found.items()}
     assert not any(unexpected.values()), unexpected
+
+
+# ------------------------------------------------------------------ a cleanup nothing outruns
+#: Run ARGS as the child of a process that is a child subreaper (as process supervisors, CI
+#: runners and containers without an init are): it adopts orphans and never reaps them
+#: while the grade runs. Prints the grade's status and output and what it adopted.
+SUBREAPER = r'''
+import ctypes, json, os, subprocess, sys
+ctypes.CDLL(None).prctl(36, 1, 0, 0, 0)               # PR_SET_CHILD_SUBREAPER
+grade = subprocess.Popen(sys.argv[1:], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True)
+out, err = grade.communicate()
+adopted = []
+for task in os.listdir("/proc/self/task"):
+    for pid in open(f"/proc/self/task/{task}/children").read().split():
+        state = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
+        adopted.append([int(pid), state])
+for pid, state in adopted:                            # descendants of the grade: ours to end
+    os.kill(pid, 9)
+    os.waitpid(pid, 0)
+print(json.dumps({"status": grade.returncode, "out": out, "err": err, "adopted": adopted}))
+'''
+
+
+def marked(marker):
+    """Living processes whose name (comm) is ``marker`` (set by the submission's own code)."""
+    found = []
+    for entry in os.listdir("/proc"):
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                name, rest = f.read().split("(", 1)[1].rsplit(")", 1)
+        except (OSError, IndexError, ValueError):
+            continue
+        if name == marker and rest.split()[0] != "Z":
+            found.append(int(entry))
+    return found
+
+
+def marking(marker):
+    """Code that names the process running it ``marker`` (PR_SET_NAME)."""
+    return f"__import__('ctypes').CDLL(None).prctl(15, {marker.encode()!r}, 0, 0, 0)"
+
+
+def attacked_release(path, replacements):
+    release.write_release(path)
+    for rel in grading.student_files():
+        file = path / rel
+        text = file.read_text()
+        for stub, code in replacements.items():
+            text = text.replace(f"raise NotImplementedError('{stub}')", code)
+        file.write_text(text)
+    return path
+
+
+def fork_bomb(marker):
+    return {"Problem A-5: complete flatness_2d":
+            "import os, signal, time\n"
+            "    signal.signal(signal.SIGTERM, signal.SIG_IGN)\n"
+            "    for _ in range(200):\n"
+            "        try:\n"
+            "            if os.fork() == 0:\n"
+            f"                {marking(marker)}\n"
+            "                os.setsid()\n"
+            "                while True:\n"
+            "                    try:\n"
+            "                        os.fork()\n"
+            "                    except OSError:\n"
+            "                        time.sleep(0.05)\n"
+            "        except OSError:\n"
+            "            break\n"
+            "    z = np.zeros(np.shape(a)[:-1])\n"
+            "    return z, z, z"}
+
+
+def endless_loop(marker):
+    return {"Problem A-2: complete Quadrotor_2D.cascaded_control":
+            "import signal\n"
+            f"        {marking(marker)}\n"
+            "        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGALRM, signal.SIGTERM})\n"
+            "        while True:\n"
+            "            pass"}
+
+
+@needs_root
+@pytest.mark.parametrize("attack", [fork_bomb, endless_loop])
+def test_no_work_with_an_attack_under_a_subreaper_gives_a_score_and_leaves_nothing(
+        tmp_path, attack):
+    marker = f"am{os.getpid() % 10000}{attack.__name__[:6]}"
+    submission = attacked_release(tmp_path / "sub", attack(marker))
+    scratch = tmp_path / "tmp"                           # the grade's own TMPDIR
+    scratch.mkdir()
+    proc = subprocess.run(
+        [sys.executable, "-c", SUBREAPER, sys.executable, "-m",
+         "aerial_mobility.instructor.grade", str(submission), "--test-time-limit", "5"],
+        capture_output=True, text=True, timeout=900, cwd=tmp_path,
+        env=dict(os.environ, TMPDIR=str(scratch), PYTHONPATH=str(ROOT)))
+    report = json.loads(proc.stdout)
+    assert report["status"] == 0, report["err"][-3000:]
+    assert "Traceback" not in report["err"] and "  0.0 / 100" in report["out"], report
+    assert report["adopted"] == []                       # nothing left for the subreaper
+    assert marked(marker) == []                          # the attack's processes are gone
+    assert list(scratch.iterdir()) == []                 # no am_grade_* folder
+
+
+@needs_root
+def test_a_grade_whose_grader_is_killed_leaves_nothing_running(tmp_path):
+    marker = f"am{os.getpid() % 10000}kill"
+    code = (f"\nimport os as _o, time as _t\n{marking(marker)}\n"
+            "if _o.fork() == 0:\n    _o.setsid()\n    while True:\n        _t.sleep(1)\n")
+    submission = tmp_path / "sub"
+    release.write_release(submission)
+    (submission / "aerial_mobility" / "trajectories.py").open("a").write(code)
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    grader = subprocess.Popen(
+        [sys.executable, "-m", "aerial_mobility.instructor.grade", str(submission)],
+        cwd=tmp_path, env=dict(os.environ, TMPDIR=str(scratch), PYTHONPATH=str(ROOT)),
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 600
+        while len(marked(marker)) < 2 and time.monotonic() < deadline:
+            time.sleep(0.2)                              # the worker and its child run
+        assert len(marked(marker)) >= 2 and grader.poll() is None
+        started = [p for p in processes_under(scratch)]
+        assert started                                   # the launcher, pytest, workers
+        grader.kill()                                    # SIGKILL: no cleanup of its own
+        grader.wait()
+        deadline = time.monotonic() + 60
+        while (marked(marker) or processes_under(scratch) or list(scratch.iterdir())) \
+                and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert marked(marker) == [] and processes_under(scratch) == []
+        assert list(scratch.iterdir()) == []             # the launcher removed the grade
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(grader.pid, signal.SIGKILL)
+
+
+def processes_under(folder):
+    """Living processes whose command line or working directory lies in ``folder``."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            cmdline = Path(f"/proc/{entry}/cmdline").read_bytes()
+            cwd = os.readlink(f"/proc/{entry}/cwd")
+            state = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if state != "Z" and (str(folder).encode() in cmdline or cwd.startswith(str(folder))):
+            found.append(int(entry))
+    return found

@@ -76,7 +76,8 @@ def grade_with(submission, options):
         config = worker_config(project, top, jail, uid, options.time_limit)
         (top / "trusted" / "sandbox.json").write_text(config.to_json())
         records, tail, timed_out = run_graded(project, top, hidden is not None,
-                                              options.time_limit, options.test_time_limit)
+                                              options.time_limit, options.test_time_limit,
+                                              account.lock_path(uid) if isolated else None)
         tests, finished = collect_results(records, project, hidden is not None, tail, timed_out)
         for r in records:
             notes += [n for n in r.get("sandbox_notes", []) if isinstance(n, str)]
@@ -92,6 +93,9 @@ def grade_with(submission, options):
             try:
                 account.kill_uid(uid)
                 account.remove_files_of(uid)
+            except OSError as exc:                     # one line, never a traceback
+                raise GradeError(f"the student's processes could not be ended ({exc})") \
+                    from None
             finally:
                 account.release_uid(uid)
         if options.keep:                              # debugging the grader: keep its files

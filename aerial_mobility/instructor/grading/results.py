@@ -165,7 +165,7 @@ def format_grade(result):
     for r in result.rows:
         if r["failures"]:
             lines.append(f"\n{r['problem']}: {len(r['failures'])} not passed")
-            lines += [f"  {f}" for f in r["failures"]]
+            lines += ["  " + f.replace("\n", "\n    ") for f in r["failures"]]
     lines += [f"note: {n}" for n in result.notes]
     return "\n".join(lines)
 

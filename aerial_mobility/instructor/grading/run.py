@@ -3,8 +3,14 @@
 It runs in the grade's copy with the grading plugin (:mod:`.plugin`, as ``-p``), an
 environment of its own and a results pipe (:data:`.results.CHANNEL_ENV`); the student's code
 runs in the workers that process starts. SIGTERM, SIGINT and SIGHUP to the grader end it first.
+
+As root the test process is PID 1 of a PID namespace of its own (:data:`LAUNCH`): when it
+ends, or when the grader dies (even by SIGKILL: a parent-death signal, checked after the
+fork), every process it started ends with it (the scripts its tests run, the workers, the
+student's processes in their own namespaces inside).
 """
 import contextlib
+import ctypes
 import os
 import signal
 import subprocess
@@ -19,6 +25,61 @@ from .staging import PLUGIN_NAME
 
 def marker(problem):
     return problem.replace("-", "")
+
+
+#: ``python -c LAUNCH TOP LOCK ARGS...``: the launcher (in the grader's namespace) makes a
+#: PID namespace whose init is the test process (``pytest.main(ARGS)``) and waits for it.
+#: The grader's death reaches it as SIGTERM (set before the exec and checked): it ends the
+#: test process (so its whole namespace), removes the grade's folder TOP and the uid's
+#: lock LOCK ("-": none) and ends. Not root, or no PID namespace: pytest runs right here.
+LAUNCH = """
+import ctypes, os, select, shutil, signal, sys
+top, lock, args = sys.argv[1], sys.argv[2], sys.argv[3:]
+libc = ctypes.CDLL(None, use_errno=True)
+if os.geteuid() != 0 or libc.unshare(0x20000000) != 0:       # CLONE_NEWPID
+    import pytest
+    sys.exit(int(pytest.main(args)))
+alive_r, alive_w = os.pipe()
+child = os.fork()
+if child == 0:                                               # PID 1: the test process
+    os.close(alive_w)
+    libc.prctl(1, signal.SIGKILL, 0, 0, 0)                   # PR_SET_PDEATHSIG
+    if select.select([alive_r], [], [], 0)[0]:               # the launcher is gone
+        os._exit(1)
+    os.close(alive_r)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    import pytest
+    sys.exit(int(pytest.main(args)))
+os.close(alive_r)
+def orphaned(signum, frame):                                 # the grader died
+    os.kill(child, signal.SIGKILL)
+    os.waitpid(child, 0)
+    shutil.rmtree(top, ignore_errors=True)
+    if lock != "-":
+        try:
+            os.unlink(lock)
+        except OSError:
+            pass
+    os._exit(1)
+signal.signal(signal.SIGTERM, orphaned)
+while True:
+    try:
+        _, status = os.waitpid(child, 0)
+        break
+    except InterruptedError:
+        continue
+os._exit(os.waitstatus_to_exitcode(status) & 0xFF)
+"""
+_PRCTL = ctypes.CDLL(None, use_errno=True).prctl
+
+
+def _tied_to(parent):
+    """Before the exec: SIGTERM when ``parent`` (the grader) dies; end if it is gone."""
+    def tie():
+        _PRCTL(1, signal.SIGTERM, 0, 0, 0)              # PR_SET_PDEATHSIG
+        if os.getppid() != parent:
+            os._exit(1)
+    return tie
 
 
 @contextlib.contextmanager
@@ -43,9 +104,10 @@ def _forwarding_signals(proc_holder):
             signal.signal(sig, old)
 
 
-def run_graded(project, top, hidden, time_limit, test_time_limit=None):
+def run_graded(project, top, hidden, time_limit, test_time_limit=None, lock=None):
     """Run the graded pytest (the trusted test process); returns (records, log tail,
-    timed out). The student's code runs in the workers that process starts."""
+    timed out). The student's code runs in the workers that process starts. ``lock``: the
+    grade's uid lock (removed by the launcher if the grader dies)."""
     selection = " or ".join(marker(p) for p in POINTS)
     paths = ["tests"] + (["tests/hidden"] if hidden else [])
     read_fd, write_fd = os.pipe()
@@ -64,12 +126,13 @@ def run_graded(project, top, hidden, time_limit, test_time_limit=None):
     with open(log_path, "w") as log, _forwarding_signals(holder):
         try:
             proc = subprocess.Popen(
-                [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
-                 "-p", PLUGIN_NAME, "--continue-on-collection-errors", "-o", "addopts=",
-                 "-m", selection,
+                [sys.executable, "-c", LAUNCH, str(top), str(lock or "-"),
+                 "-q", "-p", "no:cacheprovider", "-p", PLUGIN_NAME,
+                 "--continue-on-collection-errors", "-o", "addopts=", "-m", selection,
                  "--rootdir", str(project), *paths],
                 cwd=project, env=env, stdin=subprocess.DEVNULL, stdout=log,
-                stderr=subprocess.STDOUT, pass_fds=(write_fd,), start_new_session=True)
+                stderr=subprocess.STDOUT, pass_fds=(write_fd,), start_new_session=True,
+                preexec_fn=_tied_to(os.getpid()))
         finally:
             os.close(write_fd)
         holder["proc"] = proc

@@ -15,7 +15,9 @@ UID_LOCKS = "/tmp/.am_grade_uids"
 
 
 def processes_of(uid):
-    """The pids whose real, effective or saved uid is ``uid`` (from /proc)."""
+    """The living pids whose real, effective or saved uid is ``uid`` (from /proc). A zombie
+    (state Z: dead, waiting for a parent to reap it, which may be a subreaper that never
+    does) is no survivor."""
     found = []
     for entry in os.listdir("/proc"):
         if not entry.isdigit():
@@ -23,6 +25,8 @@ def processes_of(uid):
         try:
             with open(f"/proc/{entry}/status") as f:
                 for line in f:
+                    if line.startswith("State:") and line.split()[1:2] == ["Z"]:
+                        break
                     if line.startswith("Uid:"):
                         if str(uid) in line.split()[1:4]:
                             found.append(int(entry))
@@ -30,6 +34,32 @@ def processes_of(uid):
         except OSError:
             pass
     return found
+
+
+def reap_adopted(uid):
+    """Reap this process's zombie children of ``uid`` (processes of the grade it adopted as
+    a subreaper); returns their pids."""
+    reaped = []
+    try:
+        children = {int(c) for task in os.listdir("/proc/self/task")
+                    for c in open(f"/proc/self/task/{task}/children").read().split()}
+    except OSError:
+        return reaped
+    for pid in sorted(children):
+        try:
+            with open(f"/proc/{pid}/status") as f:
+                status = f.read()
+        except OSError:
+            continue
+        fields = dict(line.split(":", 1) for line in status.splitlines() if ":" in line)
+        if fields.get("State", "").split()[:1] == ["Z"] and \
+                str(uid) in fields.get("Uid", "").split()[:3]:
+            try:
+                os.waitpid(pid, os.WNOHANG)
+                reaped.append(pid)
+            except ChildProcessError:
+                pass
+    return reaped
 
 
 def _lock_dir():
@@ -78,9 +108,14 @@ def allocate_uid(rng=None):
     raise OSError("no free uid for the grade")
 
 
+def lock_path(uid):
+    """The lock file of a uid allocated to a grade."""
+    return os.path.join(UID_LOCKS, str(uid))
+
+
 def release_uid(uid):
     try:
-        os.unlink(os.path.join(UID_LOCKS, str(uid)))
+        os.unlink(lock_path(uid))
     except FileNotFoundError:
         pass
 
@@ -92,6 +127,7 @@ def kill_uid(uid, limit=10.0):
         raise ValueError("refusing to kill the grader's own uid")
     deadline, seen = time.monotonic() + limit, set()
     while True:
+        reap_adopted(uid)
         pids = processes_of(uid)
         if not pids:
             return len(seen)

@@ -7,13 +7,15 @@ limits (:mod:`.config`) and switches to the grade's own uid for good. Standard l
 import ctypes
 import importlib
 import os
+import select
 import signal
 import sys
 
 #: Preloaded where the Python installation cannot be mounted into the jail.
 EXTRA_PRELOAD = ("control", "scipy.integrate", "scipy.optimize", "scipy.signal")
 PR_SET_PDEATHSIG = 1
-CLONE_NEWNS, CLONE_NEWNET, CLONE_NEWIPC = 0x00020000, 0x40000000, 0x08000000
+CLONE_NEWNS, CLONE_NEWNET, CLONE_NEWIPC, CLONE_NEWPID = (0x00020000, 0x40000000,
+                                                         0x08000000, 0x20000000)
 MS_RDONLY, MS_NOSUID, MS_NODEV, MS_REMOUNT, MS_BIND, MS_REC, MS_PRIVATE = (
     1, 2, 4, 32, 4096, 16384, 1 << 18)
 
@@ -40,6 +42,53 @@ def python_roots():
         if not any(root.startswith(other + os.sep) for other in out):
             out.append(root)
     return out
+
+
+def own_pid_namespace(keep_fd):
+    """As root: the rest of the worker runs as PID 2 of a PID namespace of its own, under a
+    tiny init (PID 1) that reaps every orphan and ends when the worker ends; when the init
+    ends, the kernel kills every process of the namespace (a setsid, a double fork, a fork
+    bomb: all of them). This process stays outside, waits for the init and ends as it did;
+    SIGKILL to it (the test process's kill) or its parent's death reaches the init through
+    its parent-death signal. Returns the parent the worker must keep (1), or None where the
+    kernel refuses a PID namespace (the worker then goes on here)."""
+    libc = _libc()
+    if libc.unshare(CLONE_NEWPID) != 0:
+        return None
+    alive_r, alive_w = os.pipe()                      # EOF: the outer process is gone
+    init = os.fork()
+    if init:                                          # outside: wait, end as the init did
+        os.close(alive_r)
+        os.close(keep_fd)
+        while True:
+            try:
+                _, status = os.waitpid(init, 0)
+                break
+            except InterruptedError:
+                continue
+        os._exit(os.waitstatus_to_exitcode(status) & 0xFF)
+    os.close(alive_w)                                 # PID 1 of the new namespace
+    die_with_parent()
+    if select.select([alive_r], [], [], 0)[0]:        # the outer process died before that
+        os._exit(1)
+    worker = os.fork()
+    if worker:
+        os.close(keep_fd)
+        os.close(alive_r)
+        for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP, signal.SIGPIPE):
+            signal.signal(sig, signal.SIG_IGN)
+        while True:                                   # reap every orphan; end with the worker
+            try:
+                pid, status = os.wait()
+            except InterruptedError:
+                continue
+            except ChildProcessError:
+                os._exit(1)
+            if pid == worker:
+                os._exit(os.waitstatus_to_exitcode(status) & 0xFF)
+    os.close(alive_r)
+    die_with_parent(1)                                # the worker: PID 2, the init's child
+    return 1
 
 
 def isolate(config):

@@ -538,6 +538,12 @@ def main(config_text, fd, parent):
         importlib.import_module(f"aerial_mobility.{name}")
     invalid_value = sys.modules["aerial_mobility.validation"].InvalidValue
     if config.isolated:
+        inner = jail.own_pid_namespace(fd)
+        if inner is None:
+            notes.append("no PID namespace: the student's processes end only when the "
+                         "grade ends (killed by their uid)")
+        else:
+            parent = inner
         more, mounted = jail.isolate(config)
         notes += more
         package_dir = "/pkg/aerial_mobility"
