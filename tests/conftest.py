@@ -66,7 +66,19 @@ def run(tmp_path):
 # `pytest -m A2` checks Problem A-2. Markers go only on tests of the student's own
 # functions; tests of the tools around them (meshcat, terminals, Chromium, the command
 # line) carry none. An unmarked test that needs a problem not implemented yet is skipped.
-PROBLEM_MARKERS = ("A1", "A2", "A3", "A4", "A5", "B1", "B2", "B3")
+def _problems():
+    """``aerial_mobility/problems.py`` (the one list of problems), loaded by its path: importing
+    the package would import the student's files before any test runs."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("_am_problems",
+                                                  ROOT / "aerial_mobility" / "problems.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+PROBLEMS = _problems()
+PROBLEM_MARKERS = tuple(PROBLEMS.marker(p) for p in PROBLEMS.PROBLEMS)
 DEFAULT_TIMEOUT = 60.0            # seconds per graded test (an endless loop loses that test)
 STUB = re.compile(r"Problem ([AB]-\d)(?: \(([^)]+)\))?: complete ([\w.]+)(?: \(([^)]+)\))?")
 #: Set by the grader: the file descriptor of its results pipe.
@@ -130,6 +142,8 @@ def pytest_unconfigure(config):
 class ResultsChannel:
     """The one writer of the results channel: one JSON object per line on the grader's (or
     ``check``'s) pipe. The grader's plugin writes through it too (plugin ``am_results``)."""
+
+    problem_markers = PROBLEM_MARKERS    # for the grader's plugin: which tests are graded
 
     def __init__(self, fd):
         self.file = os.fdopen(int(fd), "w", buffering=1)

@@ -20,7 +20,7 @@ LAYERS = {
     "instructor.vectorized": 3,
     "course.meshcat_server": 0,          # run as a file by visualize: the server process
     # the instructor's grader, by trust level (first lines of its files)
-    "instructor.points": 0, "instructor.release": 2, "instructor.mutations": 9,
+    "problems": 0, "instructor.release": 2, "instructor.mutations": 9,
     "instructor.make_public_data": 3,
     "instructor.sandbox.protocol": 0, "instructor.sandbox.config": 0,
     "instructor.sandbox.jail": 0, "instructor.sandbox.account": 0,

@@ -46,7 +46,7 @@ from pathlib import Path
 from ..course.files import atomic_path, atomic_write
 from . import forkserver
 from . import grading as grade
-from .points import POINTS, PUBLIC_POINTS
+from ..problems import POINTS, PUBLIC_POINTS
 
 ROOT = grade.ROOT
 METADATA = "submission_metadata.yml"

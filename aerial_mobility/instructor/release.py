@@ -262,7 +262,7 @@ def student_readme(blocks):
 
     No line numbers: they go stale as soon as a student edits a file.
     """
-    from .points import POINTS
+    from ..problems import POINTS
     order = {problem: i for i, problem in enumerate(POINTS)}
     rows, seen, listed = [], set(), set()
     for b in sorted(blocks, key=lambda b: (order.get(b.problem.split(" ")[0], len(order)),

@@ -26,11 +26,6 @@ def cli_options():
     return "" if os.geteuid() == 0 else "--unisolated"
 
 
-ENDLESS = mutations.Mutation(
-    "a4_endless_loop", "A-4", "mistake", "an endless loop in the figure-8",
-    ((mutations.FTRAJ, "phase = 2 * t + np.pi / 2", "while True:\n            pass"),))
-
-
 def graded(tmp_path, *names, extra=(), hidden=grading.HIDDEN_TESTS, **kw):
     """The grade (hidden tests on unless told) of the solution with these catalogue entries
     applied."""
@@ -43,13 +38,18 @@ def graded(tmp_path, *names, extra=(), hidden=grading.HIDDEN_TESTS, **kw):
 
 
 def test_an_endless_loop_loses_its_tests_and_the_grade_ends(tmp_path):
-    """Public tests only, 1 s per test: each of A-4's tests loses its limit, the grade goes on."""
-    result, seconds = graded(tmp_path, extra=ENDLESS.patches, hidden=None, test_time_limit=1)
-    points = {r["problem"]: r["points"] for r in result.rows}
+    """The release with an endless loop in A-4's stub, 2 s per test, public tests: each of
+    A-4's tests loses its time limit (the other stubs fail at once), and the grade ends."""
+    release.write_release(tmp_path)
+    traj = tmp_path / "aerial_mobility" / "trajectories.py"
+    traj.write_text(traj.read_text().replace(
+        "raise NotImplementedError('Problem A-4: complete Figure8.update')",
+        "while True:\n            pass"))
+    result = grading.grade(tmp_path, test_time_limit=2, **options())
     a4 = [t for t in result.tests if t.problem == "A-4"]
-    assert points["A-4"] == 0 and len(a4) >= 3
-    assert all("time limit of 1 s reached" in t.reason for t in a4), [t.reason for t in a4]
-    assert seconds < 300
+    assert result.total == 0 and len(a4) == 3, grading.format_grade(result)
+    assert all(t.reason == "time limit of 2 s reached (an endless loop?)" for t in a4), \
+        [t.reason for t in a4]
 
 
 def test_a_mistake_costs_its_own_problem_only_and_a_rewrite_nothing(tmp_path):
@@ -156,13 +156,13 @@ def test_sigterm_to_the_grader_ends_the_graded_tests(tmp_path):
                              *extra], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
-        deadline, pytest_pid = time.monotonic() + 60, None
+        deadline, pytest_pid = time.monotonic() + 120, None
         while time.monotonic() < deadline and pytest_pid is None:
-            for child in children(proc.pid):
-                try:
-                    if b"-m\x00pytest" in Path(f"/proc/{child}/cmdline").read_bytes():
-                        pytest_pid = child
-                except OSError:
+            for child in children(proc.pid):        # the launcher; pytest is its child (as
+                try:                                # root: PID 1 of its namespace) or itself
+                    if b"am_grading_plugin" in Path(f"/proc/{child}/cmdline").read_bytes():
+                        pytest_pid = (children(child) if os.geteuid() == 0 else [child])[0]
+                except (OSError, IndexError):
                     pass
             time.sleep(0.1)
         assert pytest_pid, "the grader never started its tests"

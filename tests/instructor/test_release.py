@@ -8,12 +8,13 @@ import sys
 
 import pytest
 
+from aerial_mobility import problems
 from aerial_mobility.instructor import grading, release
-from aerial_mobility.instructor.grading import run
+
 
 from conftest import ROOT
 
-ALL_PROBLEMS = " or ".join(run.marker(p) for p in grading.POINTS)
+ALL_PROBLEMS = " or ".join(problems.marker(p) for p in problems.PROBLEMS)
 
 
 @pytest.fixture(scope="module")

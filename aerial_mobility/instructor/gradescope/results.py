@@ -4,7 +4,7 @@ Gradescope reads ``/autograder/results/results.json``: the total ``score`` and `
 list of ``{name, score, max_score, output, visibility}``; hidden tests are shown after the
 due date. (Reading a Gradescope export of a whole class: :mod:`.export`.)
 """
-from ..points import POINTS, PUBLIC_POINTS
+from ...problems import POINTS, PUBLIC_POINTS
 
 
 def as_gradescope(result):

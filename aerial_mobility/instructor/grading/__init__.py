@@ -14,7 +14,7 @@ import tempfile
 from pathlib import Path
 
 from .. import release
-from ..points import POINTS, PUBLIC_POINTS
+from ...problems import POINTS, PUBLIC_POINTS
 from ..sandbox import account
 from ..sandbox.config import DEFAULT_TIME_LIMIT
 from .intake import ROOT, find_submitted, read_submitted, student_files

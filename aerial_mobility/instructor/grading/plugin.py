@@ -9,7 +9,6 @@ to the results channel (conftest's writer, registered as the plugin ``am_results
 Standard library, pytest and the sandbox package only.
 """
 import os
-import re
 import sys
 
 import pytest
@@ -17,7 +16,6 @@ import pytest
 import am_sandbox
 
 NAME = "am_grading_plugin"   # its name as a plugin (conftest asks for it by this name)
-GRADED = re.compile(r"[AB]\d")  # the problem markers (A1 ... B3) of graded tests
 
 
 def send(config, **record):
@@ -53,7 +51,9 @@ def pytest_runtest_makereport(item, call):
     wrapper: conftest's sees (and sends) the report as changed here."""
     outcome = yield
     report = outcome.get_result()
-    graded = any(GRADED.fullmatch(m.name) for m in item.iter_markers())
+    channel = item.config.pluginmanager.get_plugin("am_results")
+    markers = channel.problem_markers if channel is not None else ()
+    graded = any(m.name in markers for m in item.iter_markers())
     if graded and report.when == "call" and report.skipped:
         report.outcome = "failed"
         report.longrepr = "skipped during the test (pytest.skip in the code under test?): failed"

@@ -14,7 +14,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..points import POINTS, PUBLIC_POINTS
+from ...problems import POINTS, PUBLIC_POINTS
 from .options import GradeError
 
 #: The environment variable of the results pipe's file descriptor (the writer: conftest).

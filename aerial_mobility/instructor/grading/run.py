@@ -17,14 +17,10 @@ import subprocess
 import sys
 import time
 
-from ..points import POINTS
+from ...problems import PROBLEMS, marker
 from ..sandbox.config import CONFIG_ENV
 from .results import CHANNEL_ENV, LIMIT_ENV, parse_records, read_channel
 from .staging import PLUGIN_NAME
-
-
-def marker(problem):
-    return problem.replace("-", "")
 
 
 #: ``python -c LAUNCH TOP LOCK ARGS...``: the launcher (in the grader's namespace) makes a
@@ -108,7 +104,7 @@ def run_graded(project, top, hidden, time_limit, test_time_limit=None, lock=None
     """Run the graded pytest (the trusted test process); returns (records, log tail,
     timed out). The student's code runs in the workers that process starts. ``lock``: the
     grade's uid lock (removed by the launcher if the grader dies)."""
-    selection = " or ".join(marker(p) for p in POINTS)
+    selection = " or ".join(marker(p) for p in PROBLEMS)
     paths = ["tests"] + (["tests/hidden"] if hidden else [])
     read_fd, write_fd = os.pipe()
     trusted = top / "trusted"

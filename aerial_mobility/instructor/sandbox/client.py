@@ -81,9 +81,12 @@ class Client(Codec):
         self.dead = None
         try:
             hello = self.channel.recv(timeout=self.reply_limit)
-        except BaseException as exc:
+        except Exception as exc:
             self.kill(f"the student's process did not start ({exc})")
             raise WorkerError(self.dead) from None
+        except BaseException:                 # a time limit meanwhile: that is what it was
+            self.kill("the student's process was stopped while it started")
+            raise
         info = hello.get(Key.HELLO) if isinstance(hello, dict) else None
         if not isinstance(info, dict):
             self.kill("the student's process did not start")
