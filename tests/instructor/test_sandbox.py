@@ -227,6 +227,37 @@ def test_uids_are_fresh_and_released():
     assert not os.path.exists(os.path.join(account.UID_LOCKS, str(a)))
 
 
+def test_a_zombie_is_no_survivor_and_its_adopter_reaps_it():
+    """processes_of skips state Z (a dead process a subreaper may never reap), and
+    reap_adopted reaps the zombie children of the uid, in a process of this test's own
+    (so that it reaps nothing of anyone else's): its exit status says what it found."""
+    checker = os.fork()
+    if checker == 0:
+        status = 9
+        try:
+            alive = os.fork()
+            if alive == 0:
+                time.sleep(60)
+                os._exit(0)
+            dead = os.fork()
+            if dead == 0:
+                os._exit(0)
+            for _ in range(3000):                          # until it is a zombie
+                if Path(f"/proc/{dead}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z":
+                    break
+                time.sleep(0.01)
+            found = account.processes_of(os.getuid())
+            status = 1 if dead in found else 2 if alive not in found else \
+                3 if account.reap_adopted(os.getuid()) != [dead] else \
+                4 if Path(f"/proc/{dead}").exists() else 0
+            os.kill(alive, signal.SIGKILL)
+            os.waitpid(alive, 0)
+        finally:
+            os._exit(status)
+    _, status = os.waitpid(checker, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
+
+
 # Graded tests that a trivial answer passes (test content, owned by the graded tests'
 # authors, issue 17): none since issue 17 (tabulated values, finite and moving trajectories,
 # consistency-only checks ungraded). The test below fails on any pass NOT listed.
