@@ -8,12 +8,13 @@ import sys
 
 import pytest
 
+from aerial_mobility import problems
 from aerial_mobility.instructor import grading, release
-from aerial_mobility.instructor.grading import run
+
 
 from conftest import ROOT
 
-ALL_PROBLEMS = " or ".join(run.marker(p) for p in grading.POINTS)
+ALL_PROBLEMS = " or ".join(problems.marker(p) for p in problems.PROBLEMS)
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +93,6 @@ def test_a_missing_stub_is_one_line_with_problem_function_and_place(student):
     assert "raise NotImplementedError('Problem A-2" in stub_line
 
 
-@pytest.mark.slow
 def test_in_the_release_infrastructure_passes_and_the_problem_tests_are_skipped(student):
     """Graded tests of problems not started are skipped (one line per problem); the others
     pass, or are skipped when they need a problem not implemented yet (or Chromium): never

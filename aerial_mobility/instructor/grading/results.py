@@ -14,7 +14,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..points import POINTS, PUBLIC_POINTS
+from ...problems import POINTS, PUBLIC_POINTS
 from .options import GradeError
 
 #: The environment variable of the results pipe's file descriptor (the writer: conftest).
@@ -165,7 +165,7 @@ def format_grade(result):
     for r in result.rows:
         if r["failures"]:
             lines.append(f"\n{r['problem']}: {len(r['failures'])} not passed")
-            lines += [f"  {f}" for f in r["failures"]]
+            lines += ["  " + f.replace("\n", "\n    ") for f in r["failures"]]
     lines += [f"note: {n}" for n in result.notes]
     return "\n".join(lines)
 
