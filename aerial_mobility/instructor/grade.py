@@ -1,12 +1,11 @@
-"""Grade a submission, or a whole class: the one command line of the grader.
+"""Runs in the grader (root or the instructor): the one command line, a submission or a class.
 
     python -m aerial_mobility.instructor.grade [SUBMISSION] [--hidden [PATH]]
         [--json PATH] [--gradescope PATH] [--unisolated] [--time-limit S] [--test-time-limit S]
     python -m aerial_mobility.instructor.grade SUBMISSIONS --class --out DIR ...
 
-Runs in the grader (root or the instructor). SUBMISSION is a student project (or just its
-files, as Gradescope lays an upload out); only the files that hold the student's functions
-are taken from it. They are graded in a throw-away copy of the student release (the
+SUBMISSION is a student project (or just its files, as Gradescope lays an upload out);
+only the files that hold the student's functions are taken from it. They are graded in a throw-away copy of the student release (the
 instructor's public tests and machinery) with its own HOME and TMPDIR; ``--hidden`` adds the
 hidden tests (default: ``aerial_mobility/instructor/hidden_tests``) and the instructor's
 reference implementation. The grade itself: :mod:`.grading`; a class: :mod:`.classgrade`.
@@ -44,7 +43,8 @@ def main(argv=None):
     if "--class" in argv:                    # the whole class (classgrade builds on grading)
         return classgrade.main(argv)
     parser = argparse.ArgumentParser(prog="python -m aerial_mobility.instructor.grade",
-                                     description=__doc__.strip().splitlines()[0])
+                                     description="Grade a submission, or a whole class "
+                                                 "(--class).")
     parser.add_argument("submission", nargs="?", default=".",
                         help="the student's project or uploaded files (default .)")
     parser.add_argument("--hidden", nargs="?", const=str(HIDDEN_TESTS), metavar="PATH",

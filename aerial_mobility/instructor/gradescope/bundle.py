@@ -160,7 +160,8 @@ def write_bundle(path, root=ROOT):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="python -m aerial_mobility.instructor.gradescope",
-                                     description=__doc__.strip().splitlines()[0])
+                                     description="Write the Gradescope autograder bundle "
+                                                 "(setup.sh, run_autograder, the source).")
     parser.add_argument("bundle", help="the zip to write (e.g. autograder.zip)")
     args = parser.parse_args(argv)
     target = Path(args.bundle)
