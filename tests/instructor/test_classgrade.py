@@ -22,7 +22,7 @@ from aerial_mobility.instructor import grading
 from aerial_mobility.instructor.classgrade import (cache, gradebook, job, report,
                                                    submissions)
 from aerial_mobility.instructor.gradescope import export
-from aerial_mobility.instructor.points import POINTS, PUBLIC_POINTS
+from aerial_mobility.problems import POINTS, PUBLIC_POINTS
 
 from conftest import ROOT
 

@@ -9,7 +9,7 @@ import csv
 import io
 
 from ...course.files import atomic_write
-from ..points import POINTS
+from ...problems import POINTS
 from .job import GRADER_ERROR
 from .text import csv_cell
 

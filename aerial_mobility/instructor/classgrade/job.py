@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .. import grading
-from ..points import POINTS, PUBLIC_POINTS
+from ...problems import POINTS, PUBLIC_POINTS
 
 # The statuses, most severe first: a submission gets the first rule that applies.
 GRADER_ERROR = "grader error"      # no grade could be given (the reason says why): no points

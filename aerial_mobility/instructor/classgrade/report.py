@@ -13,7 +13,7 @@ from collections import Counter
 from pathlib import Path
 
 from ...course.files import atomic_path, atomic_write
-from ..points import POINTS
+from ...problems import POINTS
 from .job import GRADED, GRADER_ERROR, STATUSES
 from .text import markdown, terminal
 
