@@ -61,6 +61,30 @@ def fail(text):
     pytest.fail(text, pytrace=False)
 
 
+def run(seq, what=""):
+    """Run the Sequence ``seq`` (one round trip under the grader): its results.
+
+    When an op raises, the test fails with one paragraph naming the method, the exception
+    and the step it belongs to (the label of ``seq.mark``); ``NotImplementedError`` of a
+    stub goes through unchanged (the problem is "not started").
+    """
+    try:
+        return seq.run()
+    except NotImplementedError:
+        raise
+    except Exception as exc:
+        index = getattr(exc, "batch_index", None)
+        if index is None:
+            raise
+        op = seq.ops[index]
+        owner = type(seq.obj).__name__
+        action = {"call": f"{owner}.{op[1]}", "set": f"setting {owner}.{op[1]}",
+                  "get": f"reading {owner}.{op[1]}"}[op[0]]
+        label = seq.label_of(index)
+        at = f" at {label}" if label is not None else ""
+        fail(f"{action} raised {type(exc).__name__}: {exc}{at}{what}.")
+
+
 def check_call(function, inputs, quantities, rtol=RTOL, atol=ATOL, where=""):
     """Fail with one paragraph at the first of ``quantities`` that differs.
 

@@ -159,21 +159,8 @@ def test_one_diverged_run_does_not_stop_the_question(monkeypatch, capsys, tmp_pa
     assert all(e["metrics"]["rmse"]["combined"] > 0 for e in data if not e["diverged"])
 
 
-rotor_forces = st.lists(st.floats(-0.5, 0.5, allow_nan=False), min_size=4, max_size=4)
-
-
-@settings(max_examples=60, deadline=None, derandomize=True)
-@given(st.lists(rotor_forces, min_size=1, max_size=40), st.integers(0, 2**32 - 1))
-@pytest.mark.B1(weight=0.5)
-def test_random_rotor_inputs_keep_the_quaternion_unit_and_u_clipped(inputs, seed):
-    robot = Quadrotor(seed=seed)
-    for u in inputs:
-        robot.dynamics(np.array(u))
-        assert abs(np.linalg.norm(robot.q) - 1.0) < 1e-9
-        np.testing.assert_allclose(robot.R @ robot.R.T, np.eye(3), atol=1e-9)
-        assert np.linalg.det(robot.R) == pytest.approx(1.0, abs=1e-9)
-        assert np.all(robot.u >= robot.umin) and np.all(robot.u <= robot.umax)
-        np.testing.assert_array_equal(robot.u, np.clip(u, robot.umin, robot.umax))
+# B-1's property test of random rotor inputs is in test_quadrotor.py: this module imports
+# the command line (every student file), a graded test here would reach files it does not grade.
 
 
 @settings(max_examples=60, deadline=None, derandomize=True)

@@ -12,9 +12,11 @@ import scipy.linalg
 
 from aerial_mobility import Quadrotor_2D
 from aerial_mobility.quadrotor_2d import lqr_hover_model
-from feedback import check_call, check_sequence, describe, fail, noise_statistics, table
+from feedback import check_call, check_sequence, describe, fail, noise_statistics, run, table
+from sequence import Sequence
 
 GAIN_NAMES = ("K_P", "K_D", "K_Ptau", "K_Dtau")
+STATE = ("u", "p", "v", "theta", "omega")
 
 
 def quiet(robot):
@@ -37,53 +39,114 @@ def set_gains(robot, gains):
         setattr(robot, name, float(value))
 
 
-def after_step(robot, want_x, want_u):
-    return [("u (clipped, stored)", robot.u, want_u), ("p", robot.p, want_x[0:2]),
-            ("v", robot.v, want_x[2:4]), ("theta", robot.theta, want_x[4]),
-            ("omega", robot.omega, want_x[5])]
+def after_step(got, want_x, want_u):
+    """``got``: {name: value} of the state after a step (see ``record_state``)."""
+    return [("u (clipped, stored)", got["u"], want_u), ("p", got["p"], want_x[0:2]),
+            ("v", got["v"], want_x[2:4]), ("theta", got["theta"], want_x[4]),
+            ("omega", got["omega"], want_x[5])]
+
+
+# Every run below is one Sequence: recorded, run at once (one round trip under the
+# grader), compared afterwards.
+def put_ops(seq, x):
+    """Record: put the vehicle in the tabulated state x = [p, v, theta, omega]."""
+    seq.put(p=np.array(x[0:2]), v=np.array(x[2:4]), theta=float(x[4]), omega=float(x[5]))
+
+
+def record_state(seq, names=STATE):
+    """Record reads of ``names``; after the run, ``values(results, refs)`` gives them."""
+    return {name: seq.get(name) for name in names}
+
+
+def values(results, refs):
+    return {name: results[ref.index] for name, ref in refs.items()}
+
+
+def gain_ops(seq, gains):
+    seq.put(**{name: float(value) for name, value in zip(GAIN_NAMES, gains)})
 
 
 # ------------------------------------------------------------------ A-1
 @pytest.mark.A1(weight=0.75)
 def test_a1_one_step_from_tabulated_states():
     """Noise off: one step from 40 states (hover among them), rotor forces in and out of
-    [umin, umax]."""
+    [umin, umax], dt = 0.01 s and, from state 8 on, 0.02 s and 0.005 s: one vehicle,
+    its time step changed between the calls."""
     data = table("A-1")
-    for k, (x, u) in enumerate(zip(data["step_x"], data["step_u"])):
-        robot = quiet(Quadrotor_2D())
-        put(robot, x)
-        robot.dynamics(u.copy() if k % 2 else [float(u[0]), float(u[1])])
-        check_call("Quadrotor_2D.dynamics", dict(**state(x), u=u, noise="off"),
-                   after_step(robot, data["step_after"][k], data["step_applied"][k]),
-                   where=f" (tabulated state {k})")
+    robot = Quadrotor_2D()
+    seq, refs = Sequence(robot), []
+    seq.put(sigma_t=0.0, sigma_r=0.0)
+    for k, (x, u, dt) in enumerate(zip(data["step_x"], data["step_u"], data["step_dt"])):
+        seq.mark(f"tabulated state {k}")
+        seq.set("dt", float(dt))
+        put_ops(seq, x)
+        seq.call("dynamics", u.copy() if k % 2 else [float(u[0]), float(u[1])])
+        refs.append(record_state(seq))
+    results = run(seq)
+    for k, (x, u, dt) in enumerate(zip(data["step_x"], data["step_u"], data["step_dt"])):
+        check_call("Quadrotor_2D.dynamics", dict(**state(x), u=u, dt=dt, noise="off"),
+                   after_step(values(results, refs[k]), data["step_after"][k],
+                              data["step_applied"][k]), where=f" (tabulated state {k})")
 
 
 @pytest.mark.A1(weight=1.25)
 def test_a1_noise_enters_the_velocities_with_the_assignments_statistics():
     """Noise on (sigma_t = 0.4, sigma_r = 0.15 here, seeded): 1200 single steps from 8
     tabulated states. p and theta must be the noise-free values; v and omega the
-    noise-free values plus independent normal noise of standard deviation dt sigma."""
+    noise-free values plus independent normal noise of standard deviation dt sigma. The
+    noise comes from the vehicle's own generator ``self.rng``: the same seed (at
+    construction or by ``reset(seed)``) gives the same draws, another seed other draws."""
     data = table("A-1")
     per_state, states = 150, 8
     robot = Quadrotor_2D(seed=2024)
-    robot.sigma_t, robot.sigma_r = 0.4, 0.15
-    residuals, origin, first = [], [], []
+    seq, refs = Sequence(robot), []
+    seq.put(sigma_t=0.4, sigma_r=0.15)
     for i in range(states):
+        for n in range(per_state):
+            seq.mark(f"noisy step {n} from tabulated state {i}")
+            put_ops(seq, data["step_x"][i])
+            seq.call("dynamics", data["step_u"][i].copy())
+            refs.append(record_state(seq))
+    replays = {}
+    for seed in (2024, 2025):                # reset(seed): the same stream again, or another
+        seq.call("reset", seed=seed)
+        seq.put(sigma_t=0.4, sigma_r=0.15)
+        replays[seed] = []
+        for n in range(5):
+            seq.mark(f"step {n} from hover after reset(seed={seed})")
+            put_ops(seq, data["step_x"][0])
+            seq.call("dynamics", data["step_u"][0].copy())
+            replays[seed].append(record_state(seq, ("v", "omega")))
+    twin = Quadrotor_2D(seed=2024)
+    twin_seq, twin_refs = Sequence(twin), []
+    twin_seq.put(sigma_t=0.4, sigma_r=0.15)
+    for n in range(5):
+        twin_seq.mark(f"step {n} from hover of a second Quadrotor_2D(seed=2024)")
+        put_ops(twin_seq, data["step_x"][0])
+        twin_seq.call("dynamics", data["step_u"][0].copy())
+        twin_refs.append(record_state(twin_seq, ("v", "omega")))
+    results, twin_results = run(seq), run(twin_seq)
+
+    residuals, origin, first = [], [], []
+    for j, ref in enumerate(refs):
+        i, n = divmod(j, per_state)
         x, u, want, want_u = (data["step_x"][i], data["step_u"][i], data["step_after"][i],
                               data["step_applied"][i])
-        for n in range(per_state):
-            put(robot, x)
-            robot.dynamics(u.copy())
-            p, v, theta, omega = robot.p, robot.v, robot.theta, robot.omega
-            if n == 0:
-                check_call("Quadrotor_2D.dynamics", dict(**state(x), u=u, noise="on"),
-                           [("u (clipped, stored)", robot.u, want_u), ("p (no noise on p)", p, want[0:2]),
-                            ("theta (no noise on theta)", theta, want[4])],
-                           where=f" (tabulated state {i})")
-            residuals.append(np.r_[np.asarray(v) - want[2:4], omega - want[5]])
-            origin.append(i)
-            if i == 0 and n < 5:
-                first.append(np.r_[v, omega])
+        got = values(results, ref)
+        if n == 0:
+            check_call("Quadrotor_2D.dynamics", dict(**state(x), u=u, noise="on"),
+                       [("u (clipped, stored)", got["u"], want_u),
+                        ("p (no noise on p)", got["p"], want[0:2]),
+                        ("theta (no noise on theta)", got["theta"], want[4])],
+                       where=f" (tabulated state {i})")
+        check_call("Quadrotor_2D.dynamics", dict(**state(x), u=u, noise="on"),
+                   [("v", got["v"], want[2:4]), ("omega", got["omega"], want[5])],
+                   rtol=0.0, atol=1e300, where=f" (tabulated state {i}, noisy step {n})")
+        residuals.append(np.r_[np.asarray(got["v"], dtype=float) - want[2:4],
+                               float(got["omega"]) - want[5]])
+        origin.append(i)
+        if i == 0 and n < 5:
+            first.append(np.r_[got["v"], got["omega"]])
     at, why = noise_statistics(np.array(residuals), np.array(origin),
                                ("v[0]", "v[1]", "omega"), (0.01 * 0.4, 0.01 * 0.4, 0.01 * 0.15))
     if why:
@@ -92,18 +155,20 @@ def test_a1_noise_enters_the_velocities_with_the_assignments_statistics():
         fail(f"Quadrotor_2D.dynamics with noise on (seed 2024, sigma_t = 0.4, sigma_r = 0.15){where}: "
              f"{why}. Expected: v += dt v' + dt sigma_t n, omega += dt omega' + dt sigma_r n, "
              "n standard normal draws from self.rng.")
-    # the vehicle's own generator: the same seed gives the same draws, reset(seed) restarts
-    for twin, how in ((Quadrotor_2D(seed=2024), "Quadrotor_2D(seed=2024)"), (robot, "reset(seed=2024)")):
-        if twin is robot:
-            robot.reset(seed=2024)
-        twin.sigma_t, twin.sigma_r = 0.4, 0.15
+    draws = {"a second Quadrotor_2D(seed=2024)": [values(twin_results, r) for r in twin_refs],
+             "reset(seed=2024)": [values(results, r) for r in replays[2024]]}
+    for how, got in draws.items():
         for n in range(5):
-            put(twin, data["step_x"][0])
-            twin.dynamics(data["step_u"][0].copy())
-            if not np.array_equal(np.r_[twin.v, twin.omega], first[n]):
-                fail(f"Quadrotor_2D.dynamics: after {how}, step {n} from hover draws other noise "
-                     f"than the first vehicle with that seed (v, omega = {np.r_[twin.v, twin.omega]}, "
-                     f"first vehicle {first[n]}): draw the noise from self.rng.")
+            now = np.r_[got[n]["v"], got[n]["omega"]]
+            if not np.array_equal(now, first[n]):
+                fail(f"Quadrotor_2D.dynamics: after {how}, step {n} from hover draws other "
+                     f"noise than the first vehicle with that seed (v, omega = {now}, first "
+                     f"vehicle {first[n]}): draw the noise from self.rng.")
+    other = [np.r_[g["v"], g["omega"]] for g in (values(results, r) for r in replays[2025])]
+    if all(np.array_equal(a, b) for a, b in zip(other, first)):
+        fail("Quadrotor_2D.dynamics: after reset(seed=2025) the five steps from hover draw "
+             "exactly the noise of seed 2024: draw the noise from self.rng (reset(seed) "
+             "reseeds it).")
 
 
 @pytest.mark.A1(weight=0.5)
@@ -111,20 +176,29 @@ def test_a1_replays_the_inputs_of_a_reference_run():
     """Noise off: the commands of a reference closed loop applied open loop, 200 steps from
     rest, then reset() and 150 steps from a tilted start; every state after each step."""
     data = table("A-1")
-    robot = quiet(Quadrotor_2D())
+    robot = Quadrotor_2D()
     lengths = data["replay_lengths"].astype(int)
-    for run, start in enumerate(data["replay_starts"]):
-        robot.reset()
-        put(robot, start)
-        offset = int(lengths[:run].sum())
+    seq, refs = Sequence(robot), []
+    seq.put(sigma_t=0.0, sigma_r=0.0)
+    for run_index, start in enumerate(data["replay_starts"]):
+        seq.call("reset")
+        put_ops(seq, start)
+        offset = int(lengths[:run_index].sum())
+        for k in range(int(lengths[run_index])):
+            seq.mark(f"step {k} (t = {k * 0.01:.2f} s) of run {run_index + 1}")
+            seq.call("dynamics", data["replay_u"][offset + k].copy())
+            refs.append(record_state(seq))
+    results = run(seq)
+    for run_index, start in enumerate(data["replay_starts"]):
+        offset = int(lengths[:run_index].sum())
 
-        def steps(offset=offset, n=int(lengths[run])):
+        def steps(offset=offset, n=int(lengths[run_index])):
             for k in range(n):
                 u, want = data["replay_u"][offset + k], data["replay_after"][offset + k]
-                robot.dynamics(u.copy())
-                yield (k * 0.01, dict(u=u), after_step(robot, want[0:6], want[6:8]))
-        check_sequence("Quadrotor_2D.dynamics", f"(run {run + 1}: from {describe(**state(start))}, "
-                       "noise off, inputs replayed)", steps())
+                yield (k * 0.01, dict(u=u), after_step(values(results, refs[offset + k]),
+                                                       want[0:6], want[6:8]))
+        check_sequence("Quadrotor_2D.dynamics", f"(run {run_index + 1}: from "
+                       f"{describe(**state(start))}, noise off, inputs replayed)", steps())
 
 
 # ------------------------------------------------------------------ A-2
@@ -132,46 +206,54 @@ def demands(d):
     return dict(p_d=d[0:2], v_d=d[2:4], a_d=d[4:6], omega_d=d[6], tau_d=d[7])
 
 
-def command(robot, d):
+def command_op(seq, d):
+    """Record the call of cascaded_control for the demand row d; a Ref to its u."""
     if d[6] == 0 and d[7] == 0:               # the defaults omega_d = tau_d = 0
-        return robot.cascaded_control(d[0:2].copy(), d[2:4].copy(), d[4:6].copy())
-    return robot.cascaded_control(d[0:2].copy(), d[2:4].copy(), d[4:6].copy(), float(d[6]),
-                                  float(d[7]))
+        return seq.call("cascaded_control", d[0:2].copy(), d[2:4].copy(), d[4:6].copy())
+    return seq.call("cascaded_control", d[0:2].copy(), d[2:4].copy(), d[4:6].copy(),
+                    float(d[6]), float(d[7]))
 
 
 @pytest.mark.A2(weight=1.5)
 def test_a2_cascaded_control_at_tabulated_states():
     """60 states, gains in the hint ranges, demands with f_d,y < 0 and with A-5's
-    feed-forward omega_d, tau_d."""
+    feed-forward omega_d, tau_d: one vehicle, its gains changed between the calls."""
     data = table("A-2")
+    seq, refs = Sequence(Quadrotor_2D()), []
     for k in range(len(data["x"])):
-        robot = Quadrotor_2D()
-        put(robot, data["x"][k])
-        set_gains(robot, data["gains"][k])
-        u = command(robot, data["demands"][k])
+        seq.mark(f"tabulated case {k}")
+        put_ops(seq, data["x"][k])
+        gain_ops(seq, data["gains"][k])
+        refs.append(command_op(seq, data["demands"][k]))
+    results = run(seq)
+    for k in range(len(data["x"])):
         check_call("Quadrotor_2D.cascaded_control",
                    dict(**state(data["x"][k]), **dict(zip(GAIN_NAMES, data["gains"][k])),
                         **demands(data["demands"][k])),
-                   [("u", u, data["u"][k])], where=f" (tabulated case {k})")
+                   [("u", results[refs[k].index], data["u"][k])], where=f" (tabulated case {k})")
 
 
 @pytest.mark.A2(weight=0.5)
-@pytest.mark.parametrize("run", ["setpoint", "figure8", "poly_feedforward"])
-def test_a2_cascaded_control_along_a_reference_closed_loop(run):
+@pytest.mark.parametrize("run_name", ["setpoint", "figure8", "poly_feedforward"])
+def test_a2_cascaded_control_along_a_reference_closed_loop(run_name):
     """Teacher forcing: the states of a reference run (setpoint [1, 1]; the figure-8 with
     v_d, a_d; A-5's polynomial with omega_d, tau_d), noise off."""
     data = table("A-2")
-    gains = data[f"loop_{run}_gains"]
-    robot = Quadrotor_2D()
-    set_gains(robot, gains)
+    gains = data[f"loop_{run_name}_gains"]
+    xs, ds, us = (data[f"loop_{run_name}_{key}"] for key in ("x", "demands", "u"))
+    seq, refs = Sequence(Quadrotor_2D()), []
+    gain_ops(seq, gains)
+    for k, (x, d) in enumerate(zip(xs, ds)):
+        seq.mark(f"step {k} (t = {k * 0.01:.2f} s) of the {run_name} run")
+        put_ops(seq, x)
+        refs.append(command_op(seq, d))
+    results = run(seq)
 
     def steps():
-        for k, (x, d, want) in enumerate(zip(data[f"loop_{run}_x"], data[f"loop_{run}_demands"],
-                                             data[f"loop_{run}_u"])):
-            put(robot, x)
-            yield (k * 0.01, dict(**state(x), **demands(d)), [("u", command(robot, d), want)])
+        for k, (x, d, want) in enumerate(zip(xs, ds, us)):
+            yield (k * 0.01, dict(**state(x), **demands(d)), [("u", results[refs[k].index], want)])
     check_sequence("Quadrotor_2D.cascaded_control",
-                   f"{run} run ({describe(**dict(zip(GAIN_NAMES, gains)))})", steps(),
+                   f"{run_name} run ({describe(**dict(zip(GAIN_NAMES, gains)))})", steps(),
                    rtol=1e-7, atol=1e-10)
 
 
@@ -193,41 +275,58 @@ def numerical_hover_model(g=9.81, h=1e-6):
 
 @pytest.mark.A3(weight=0.5)
 def test_lqr_gain_equals_an_independent_riccati_solution():
-    r = Quadrotor_2D()
-    Q, R = np.diag([3.0, 5.0, 1.0, 2.0, 0.5, 0.2]), np.diag([0.7, 0.01])
-    r.set_lqr_weights(Q, R)
+    """First the model: lqr_hover_model against the Jacobian of the planar equations (no
+    weights set before it: a wrong A or B is reported as what it is). Then the gain."""
     A, B = numerical_hover_model()
     A_got, B_got = lqr_hover_model(9.81)
     check_call("lqr_hover_model", dict(g=9.81), [("A", A_got, A), ("B", B_got, B)],
                atol=1e-6)
+    Q, R = np.diag([3.0, 5.0, 1.0, 2.0, 0.5, 0.2]), np.diag([0.7, 0.01])
+    seq = Sequence(Quadrotor_2D())
+    seq.mark("set_lqr_weights(Q, R) with the weights below")
+    seq.call("set_lqr_weights", Q, R)
+    K = seq.get("K_lqr")
+    results = run(seq, f" with Q = diag{tuple(np.diag(Q))}, R = diag{tuple(np.diag(R))}")
     P = scipy.linalg.solve_continuous_are(A, B, Q, R)
     check_call("Quadrotor_2D.K_lqr (from lqr_hover_model)", dict(Q=np.diag(Q), R=np.diag(R)),
-               [("K_lqr", r.K_lqr, np.linalg.solve(R, B.T @ P))], rtol=1e-6, atol=1e-6)
+               [("K_lqr", results[K.index], np.linalg.solve(R, B.T @ P))], rtol=1e-6, atol=1e-6)
 
 
 @pytest.mark.A3(weight=0.75)
 def test_a3_lqr_gain_for_tabulated_weights():
+    """One vehicle, its weights changed between the reads of K_lqr."""
     data = table("A-3")
+    seq, refs = Sequence(Quadrotor_2D()), []
     for i, (Q, R) in enumerate(zip(data["Q"], data["R"])):
-        r = Quadrotor_2D()
-        r.set_lqr_weights(np.diag(Q), np.diag(R))
+        seq.mark(f"set_lqr_weights(diag{tuple(Q)}, diag{tuple(R)})")
+        seq.call("set_lqr_weights", np.diag(Q), np.diag(R))
+        refs.append(seq.get("K_lqr"))
+    results = run(seq)
+    for i, (Q, R) in enumerate(zip(data["Q"], data["R"])):
         check_call("Quadrotor_2D.K_lqr (control.lqr on lqr_hover_model(g))",
-                   dict(Q_diag=Q, R_diag=R), [("K_lqr", r.K_lqr, data["K"][i])],
+                   dict(Q_diag=Q, R_diag=R), [("K_lqr", results[refs[i].index], data["K"][i])],
                    rtol=1e-6, atol=1e-8)
 
 
 @pytest.mark.A3(weight=0.75)
 def test_a3_linear_control_at_tabulated_states():
+    """One vehicle; the weights change every five cases."""
     data = table("A-3")
+    seq, refs = Sequence(Quadrotor_2D()), []
     for k in range(len(data["x"])):
-        r = Quadrotor_2D()
         Q, R = data["Q"][k // 5], data["R"][k // 5]
-        r.set_lqr_weights(np.diag(Q), np.diag(R))
-        put(r, data["x"][k])
-        u = r.linear_control(data["p_d"][k].copy())
+        seq.mark(f"tabulated case {k}")
+        if k % 5 == 0:
+            seq.call("set_lqr_weights", np.diag(Q), np.diag(R))
+        put_ops(seq, data["x"][k])
+        refs.append(seq.call("linear_control", data["p_d"][k].copy()))
+    results = run(seq)
+    for k in range(len(data["x"])):
+        Q, R = data["Q"][k // 5], data["R"][k // 5]
         check_call("Quadrotor_2D.linear_control",
                    dict(**state(data["x"][k]), p_d=data["p_d"][k], Q_diag=Q, R_diag=R),
-                   [("u", u, data["u"][k])], rtol=1e-6, atol=1e-9, where=f" (tabulated case {k})")
+                   [("u", results[refs[k].index], data["u"][k])], rtol=1e-6, atol=1e-9,
+                   where=f" (tabulated case {k})")
 
 
 @pytest.mark.A3(weight=0.75)
@@ -235,14 +334,18 @@ def test_a3_linear_control_along_a_reference_closed_loop():
     """Teacher forcing along a reference LQR run: setpoint [1, 1] from rest, then [-1, 0.5]
     from theta = pi/4 (noise off)."""
     data = table("A-3")
-    r = Quadrotor_2D()
-    r.set_lqr_weights(np.diag(data["loop_Q"]), np.diag(data["loop_R"]))
+    seq, refs = Sequence(Quadrotor_2D()), []
+    seq.call("set_lqr_weights", np.diag(data["loop_Q"]), np.diag(data["loop_R"]))
+    for k, (x, p_d) in enumerate(zip(data["loop_x"], data["loop_p_d"])):
+        seq.mark(f"step {k % 200} (t = {(k % 200) * 0.01:.2f} s) of LQR run {k // 200 + 1}")
+        put_ops(seq, x)
+        refs.append(seq.call("linear_control", p_d.copy()))
+    results = run(seq)
 
     def steps():
         for k, (x, p_d, want) in enumerate(zip(data["loop_x"], data["loop_p_d"], data["loop_u"])):
-            put(r, x)
             yield ((k % 200) * 0.01, dict(**state(x), p_d=p_d),
-                   [("u", r.linear_control(p_d.copy()), want)])
+                   [("u", results[refs[k].index], want)])
     check_sequence("Quadrotor_2D.linear_control",
                    f"LQR run (Q = diag{tuple(data['loop_Q'])}, R = diag{tuple(data['loop_R'])})",
                    steps(), rtol=1e-6, atol=1e-9)
@@ -282,14 +385,18 @@ def test_B_and_its_inverse_are_consistent():
 
 @pytest.mark.uses("A1", "A2", "A3")
 @pytest.mark.parametrize("controller", [
-    pytest.param(lambda r: r.cascaded_control(np.zeros(2), np.zeros(2), np.zeros(2)), id="cascaded"),
-    pytest.param(lambda r: r.linear_control(np.zeros(2)), id="lqr")])
+    pytest.param(lambda seq: seq.call("cascaded_control", np.zeros(2), np.zeros(2), np.zeros(2)),
+                 id="cascaded"),
+    pytest.param(lambda seq: seq.call("linear_control", np.zeros(2)), id="lqr")])
 def test_hover_controllers_keep_hover(controller):
     r = quiet(Quadrotor_2D())
-    for _ in range(200):
-        r.dynamics(controller(r))
-    np.testing.assert_allclose(r.p, 0, atol=1e-10)
-    np.testing.assert_allclose(r.u, [r.m * r.g / 2] * 2, rtol=1e-12)
+    seq = Sequence(r)
+    for _ in range(200):                        # a closed loop of your functions: one run
+        seq.call("dynamics", controller(seq))
+    p, u = seq.get("p"), seq.get("u")
+    results = run(seq)
+    np.testing.assert_allclose(results[p.index], 0, atol=1e-10)
+    np.testing.assert_allclose(results[u.index], [r.m * r.g / 2] * 2, rtol=1e-12)
 
 
 @pytest.mark.uses("A3")

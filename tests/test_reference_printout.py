@@ -46,9 +46,11 @@ def parse(text):
     return rows
 
 
+# Not graded: the script runs the course's command line, which imports every student file
+# (trajectories.py too); the graded tests below check the same numbers through the API.
 @pytest.mark.parametrize("script, reference", [
-    pytest.param("2d.py", REFERENCE_2D, marks=pytest.mark.A1(weight=0.25), id="2d"),
-    pytest.param("quadrotor.py", REFERENCE_3D, marks=pytest.mark.B1(weight=0.5), id="3d")])
+    pytest.param("2d.py", REFERENCE_2D, marks=pytest.mark.uses("A1"), id="2d"),
+    pytest.param("quadrotor.py", REFERENCE_3D, marks=pytest.mark.uses("B1"), id="3d")])
 def test_question_1_prints_the_reference(run, script, reference):
     proc = run(script, "1")
     assert proc.returncode == 0, proc.stderr
@@ -63,14 +65,54 @@ def test_question_1_prints_the_reference(run, script, reference):
     assert separators == ["*" * 24] * 3
 
 
+def printout_from_the_api(vehicle, u, labels):
+    """Question 1 through the API, one Sequence: noise off, 21 steps of the constant input
+    u; the values after steps 0, 10 and 20 as ``[(label, value)]`` in the printout's order."""
+    from feedback import run as run_sequence
+    from sequence import Sequence
+    seq, refs = Sequence(vehicle), []
+    seq.put(sigma_t=0.0, sigma_r=0.0)
+    for i in range(21):
+        seq.mark(f"step {i} (t = {0.01 * i:.2f} s)")
+        seq.call("dynamics", np.array(u))
+        if i % 10 == 0:
+            refs += [(label, seq.get(name)) for label, name in labels]
+    results = run_sequence(seq, f" with the constant input u = {list(u)}, noise off")
+    return [(label, results[ref.index]) for label, ref in refs]
+
+
+@pytest.mark.parametrize("make, u, labels, reference", [
+    pytest.param("Quadrotor_2D", [0.019 * 9.81, 0.023 * 9.81],
+                 (("pos", "p"), ("vel", "v"), ("theta", "theta"), ("omega", "omega")),
+                 REFERENCE_2D, marks=pytest.mark.A1(weight=0.25), id="2d"),
+    pytest.param("Quadrotor", [0.006 * 9.81, 0.008 * 9.81, 0.010 * 9.81, 0.012 * 9.81],
+                 (("pos", "p"), ("vel", "v"), ("quaternion", "q"), ("omega", "omega")),
+                 REFERENCE_3D, marks=pytest.mark.B1(weight=0.5), id="3d")])
+def test_printout_from_the_api_matches_the_sheet(make, u, labels, reference):
+    """The printout's numbers from the Python API (SPEC section 2): after steps 0, 10, 20."""
+    import aerial_mobility
+    from feedback import check_call
+    got = printout_from_the_api(getattr(aerial_mobility, make)(seed=1), u, labels)
+    want = parse(reference)
+    for n, ((label, value), (_, expected)) in enumerate(zip(got, want)):
+        step = 10 * (n // 4)
+        check_call(f"{make}.dynamics", dict(u=u, noise="off", steps=step + 1),
+                   [(f"{label} after step {step}", value,
+                     expected[0] if len(expected) == 1 else expected)],
+                   rtol=1e-6, atol=1e-8)         # the sheet prints 8 decimals in an array
+
+
 @pytest.mark.A1(weight=0.25)
 def test_printout_from_the_api_matches_to_full_precision():
     """The same state from the Python API, compared with the sheet's full-precision values."""
     from aerial_mobility import Quadrotor_2D
-    robot = Quadrotor_2D(seed=1)
-    robot.sigma_t = robot.sigma_r = 0.0
-    for _ in range(21):
-        robot.dynamics(np.array([0.019, 0.023]) * 9.81)
-    assert robot.theta == pytest.approx(0.31243824161106704, rel=1e-12)
-    assert robot.omega == pytest.approx(3.1243824161106697, rel=1e-12)
-    assert robot.step == 21 and robot.t == pytest.approx(0.21)
+    from feedback import check_call
+    got = dict(printout_from_the_api(Quadrotor_2D(seed=1), [0.019 * 9.81, 0.023 * 9.81],
+                                     (("theta", "theta"), ("omega", "omega"), ("t", "t"),
+                                      ("step", "step")))[-4:])
+    check_call("Quadrotor_2D.dynamics", dict(u=[0.019 * 9.81, 0.023 * 9.81], noise="off",
+                                             steps=21),
+               [("theta after 21 steps", got["theta"], 0.31243824161106704),
+                ("omega after 21 steps", got["omega"], 3.1243824161106697),
+                ("step (steps counted)", got["step"], 21), ("t", got["t"], 0.21)],
+               rtol=1e-12, atol=0.0)

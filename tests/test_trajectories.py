@@ -1,4 +1,8 @@
-"""Trajectories: boundary conditions, derivatives, flatness feed-forward."""
+"""Trajectories: boundary conditions, derivatives, flatness feed-forward.
+
+The tabulated comparisons come first in each problem (their messages name the function,
+its input and the quantity that differs); the properties after them.
+"""
 import math
 
 import numpy as np
@@ -6,46 +10,7 @@ import pytest
 
 from aerial_mobility.trajectories import (Figure8, NaiveLine, RestToRest, Setpoint, Spiral,
                                           flatness_2d)
-from feedback import check_call, table
-
-
-@pytest.mark.parametrize("T", [2.0, 2 * math.pi])
-@pytest.mark.A5(weight=0.75)
-def test_polynomial_meets_its_nine_boundary_conditions(T):
-    traj = RestToRest(T)
-    at_start = [float(traj.scalar(0.0, k)) for k in range(4)]       # p, v, a, jerk at 0
-    at_end = [float(traj.scalar(T, k)) for k in range(5)]           # p, v, a, jerk, snap at T
-    np.testing.assert_allclose(at_start, [0, 0, 0, 0], atol=1e-12)
-    np.testing.assert_allclose(at_end, [1, 0, 0, 0, 0], atol=1e-9)
-    ref = traj.update(np.linspace(0.0, T, 401))
-    assert np.all(np.diff(ref.p[:, 0]) >= -1e-12)         # rest to rest without going back
-    np.testing.assert_allclose(ref.p[[0, -1], 0], [0.0, 1.0], atol=1e-12)
-    np.testing.assert_allclose(ref.p[:, 1], 0.0)
-
-
-def _finite_difference(f, t, h=1e-5):
-    return (f(t + h) - f(t - h)) / (2 * h)
-
-
-@pytest.mark.parametrize("make", [   # built in the test: a stub must not break collection
-    pytest.param(Figure8, marks=pytest.mark.A4(weight=0.75), id="figure8"),
-    pytest.param(Spiral, marks=pytest.mark.B2(weight=0.5), id="spiral"),
-    # RestToRest's derivatives are given code (consistent for any coefficients): not graded
-    pytest.param(lambda: RestToRest(2.0), marks=pytest.mark.uses("A5"), id="poly2"),
-    pytest.param(lambda: RestToRest(2 * math.pi), marks=pytest.mark.uses("A5"), id="poly2pi")])
-def test_each_derivative_is_the_derivative_of_the_one_before(make):
-    traj = make()
-    t = np.linspace(0.1, 1.9, 37)
-    names = ["p", "v", "a", "j", "s"] if traj.update(0.0).j is not None else ["p", "v", "a"]
-    ref = traj.update(t)
-    for name in names:
-        value = np.asarray(getattr(ref, name), dtype=float)
-        assert value.shape[0] == len(t) and np.all(np.isfinite(value)), f"{name} is not finite"
-    assert np.ptp(np.asarray(ref.p, dtype=float), axis=0).max() > 0.05, "p does not move"
-    for lower, higher in zip(names, names[1:]):
-        fd = _finite_difference(lambda x, name=lower: getattr(traj.update(x), name), t)
-        np.testing.assert_allclose(fd, getattr(ref, higher), atol=1e-4,
-                                   err_msg=f"d{lower}/dt")
+from feedback import check_call, describe, fail, fmt, table
 
 
 @pytest.mark.A4(weight=1.5)
@@ -66,14 +31,6 @@ def test_figure8_at_one_time():
                    [(name, getattr(ref, name), data[name][k]) for name in "pvajs"])
 
 
-def test_setpoint_and_naive_references():
-    ref = NaiveLine(2.0).update(np.array([0.0, 1.0]))
-    np.testing.assert_allclose(ref.p, [[0, 0], [0.5, 0]])
-    np.testing.assert_allclose(ref.v, [[0.5, 0], [0.5, 0]])
-    ref = Setpoint([1.0, 0.0]).update(np.arange(3.0))
-    assert ref.p.shape == (3, 2) and np.all(ref.v == 0)
-
-
 @pytest.mark.A5(weight=1.25)
 def test_flatness_matches_the_tabulated_values():
     """40 accelerations (a quarter with the thrust pointing down), jerks and snaps."""
@@ -90,13 +47,75 @@ def test_flatness_matches_the_tabulated_values():
                     zip(("theta", "omega_d", "tau_d"), got)])
 
 
+@pytest.mark.parametrize("T", [2.0, 2 * math.pi])
+@pytest.mark.A5(weight=0.75)
+def test_polynomial_meets_its_nine_boundary_conditions(T):
+    traj = RestToRest(T)
+    names = ("p", "v", "a", "jerk", "snap")
+    at_start = [float(traj.scalar(0.0, k)) for k in range(4)]       # p, v, a, jerk at 0
+    at_end = [float(traj.scalar(T, k)) for k in range(5)]           # p, v, a, jerk, snap at T
+    check_call(f"RestToRest({T:g}).scalar (the polynomial from rest_to_rest_coefficients)",
+               dict(t=0.0), [(f"{names[k]}(0)", at_start[k], 0.0) for k in range(4)],
+               atol=1e-12)
+    check_call(f"RestToRest({T:g}).scalar (the polynomial from rest_to_rest_coefficients)",
+               dict(t=T), [(f"{names[k]}(T)", at_end[k], [1, 0, 0, 0, 0][k]) for k in range(5)],
+               atol=1e-9)
+    ref = traj.update(np.linspace(0.0, T, 401))
+    x = np.asarray(ref.p, dtype=float)[:, 0]
+    back = np.flatnonzero(np.diff(x) < -1e-12)
+    if back.size:
+        fail(f"RestToRest({T:g}).update: p_x goes back between t = {T * back[0] / 400:.3f} s "
+             f"and {T * (back[0] + 1) / 400:.3f} s ({fmt(x[back[0]])} -> {fmt(x[back[0] + 1])}): "
+             "rest to rest without going back.")
+    check_call(f"RestToRest({T:g}).update", dict(t="401 times from 0 to T"),
+               [("p_x at 0 and T", x[[0, -1]], [0.0, 1.0]),
+                ("p_y", np.asarray(ref.p, dtype=float)[:, 1], np.zeros(401))], atol=1e-12)
+
+
+def _finite_difference(f, t, h=1e-5):
+    return (f(t + h) - f(t - h)) / (2 * h)
+
+
+@pytest.mark.parametrize("make, label, dim", [   # built in the test: a stub must not break collection
+    pytest.param(Figure8, "Figure8()", 2, marks=pytest.mark.A4(weight=0.75), id="figure8"),
+    pytest.param(Spiral, "Spiral()", 3, marks=pytest.mark.B2(weight=0.5), id="spiral"),
+    # RestToRest's derivatives are given code (consistent for any coefficients): not graded
+    pytest.param(lambda: RestToRest(2.0), "RestToRest(2)", 2, marks=pytest.mark.uses("A5"), id="poly2"),
+    pytest.param(lambda: RestToRest(2 * math.pi), "RestToRest(2 pi)", 2, marks=pytest.mark.uses("A5"),
+                 id="poly2pi")])
+def test_each_derivative_is_the_derivative_of_the_one_before(make, label, dim):
+    traj = make()
+    t = np.linspace(0.1, 1.9, 37)
+    names = ["p", "v", "a", "j", "s"] if traj.update(0.0).j is not None else ["p", "v", "a"]
+    ref = traj.update(t)
+    where = f"{label}.update with t = 37 times from 0.1 to 1.9 s"
+    for name in names:
+        value = np.asarray(getattr(ref, name), dtype=float)
+        if value.shape != (len(t), dim):
+            fail(f"{where}: {name} has shape {value.shape}, expected ({len(t)}, {dim}) "
+                 "(one row per time, one column per axis).")
+        if not np.all(np.isfinite(value)):
+            fail(f"{where}: {name} is not finite ({fmt(value)}).")
+    if np.ptp(np.asarray(ref.p, dtype=float), axis=0).max() <= 0.05:
+        fail(f"{where}: p does not move ({fmt(ref.p)}).")
+    for lower, higher in zip(names, names[1:]):
+        fd = _finite_difference(lambda x, name=lower: getattr(traj.update(x), name), t)
+        check_call(f"{label}.update", dict(t="37 times from 0.1 to 1.9 s"),
+                   [(f"{higher} (expected: the time derivative of {lower}, by central "
+                     "differences)", getattr(ref, higher), fd)], rtol=0.0, atol=1e-4)
+
+
 @pytest.mark.A5(weight=0.25)
 def test_flatness_at_hover_and_in_a_steady_turn():
-    theta, omega_d, tau_d = flatness_2d(np.zeros(2), np.zeros(2), np.zeros(2), 9.81)
-    assert theta == 0 and omega_d == 0 and tau_d == 0
+    got = flatness_2d(np.zeros(2), np.zeros(2), np.zeros(2), 9.81)
+    check_call("flatness_2d (hover)", dict(a=np.zeros(2), j=np.zeros(2), s=np.zeros(2), g=9.81),
+               [(name, value, 0.0) for name, value in zip(("theta", "omega_d", "tau_d"), got)],
+               atol=0.0)
     # a pure sideways acceleration a tilts the thrust: theta = -atan2(a_x, g)
     theta, _, _ = flatness_2d(np.array([9.81, 0.0]), np.zeros(2), np.zeros(2), 9.81)
-    assert theta == pytest.approx(-math.pi / 4)
+    check_call("flatness_2d (a sideways acceleration)", dict(a=[9.81, 0.0], j=np.zeros(2),
+                                                           s=np.zeros(2), g=9.81),
+               [("theta (= -atan2(a_x, a_y + g))", theta, -math.pi / 4)], rtol=1e-9)
 
 
 @pytest.mark.uses("A5")
@@ -124,3 +143,11 @@ def test_flatness_feedforward_halves_the_rmse_of_the_two_second_run():
     zero = ex.execute(ex.q5_2d("poly", "zero", 2.0), seed=3)
     rmse_flat, rmse_zero = flat.metrics["rmse"]["combined"], zero.metrics["rmse"]["combined"]
     assert rmse_flat * 2 <= rmse_zero, (rmse_flat, rmse_zero)
+
+
+def test_setpoint_and_naive_references():
+    ref = NaiveLine(2.0).update(np.array([0.0, 1.0]))
+    np.testing.assert_allclose(ref.p, [[0, 0], [0.5, 0]])
+    np.testing.assert_allclose(ref.v, [[0.5, 0], [0.5, 0]])
+    ref = Setpoint([1.0, 0.0]).update(np.arange(3.0))
+    assert ref.p.shape == (3, 2) and np.all(ref.v == 0)

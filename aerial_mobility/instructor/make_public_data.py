@@ -61,15 +61,25 @@ def random_states_2d(rng, n):
     return x
 
 
+def step_dts(n):
+    """The time step of each one-step case: dt = 0.01 s for the first 8 (the noise tests
+    start from them), then 0.02 s and 0.005 s among the others (a model must read dt)."""
+    dt = np.full(n, 0.01)
+    dt[8::3], dt[9::3] = 0.02, 0.005
+    return dt
+
+
 def a1():
     rng = np.random.default_rng(1701)
     n = 40
     x = random_states_2d(rng, n)
     u = rng.uniform(-0.1, 0.35, (n, 2))                # in and out of [umin, umax]
     u[0] = 0.027 * G / 2                               # hover input at hover
+    dt = step_dts(n)
     after, applied = [], []
     for k in range(n):
         robot = quiet(q2d.Quadrotor_2D())
+        robot.dt = float(dt[k])
         put_2d(robot, x[k])
         robot.dynamics(u[k].copy())
         after.append(state_2d(robot))
@@ -89,8 +99,8 @@ def a1():
             inputs.append(cmd)
             robot.dynamics(cmd)
             states.append(np.r_[state_2d(robot), robot.u])
-    return dict(step_x=x, step_u=u, step_after=np.array(after), step_applied=np.array(applied),
-                replay_u=np.array(inputs), replay_after=np.array(states),
+    return dict(step_x=x, step_u=u, step_dt=dt, step_after=np.array(after),
+                step_applied=np.array(applied), replay_u=np.array(inputs), replay_after=np.array(states),
                 replay_starts=np.array(starts), replay_lengths=np.array([200, 150]))
 
 
@@ -240,9 +250,11 @@ def b1():
     d[::2] = 0.0
     u = rng.uniform(-0.05, 0.17, (n, 4))
     u[0] = 0.027 * G / 4
+    dt = step_dts(n)
     after, applied = [], []
     for k in range(n):
         robot = quiet(q3d.Quadrotor())
+        robot.dt = float(dt[k])
         put_3d(robot, x[k])
         robot.d = d[k].copy()
         robot.dynamics(u[k].copy())
@@ -260,10 +272,16 @@ def b1():
             inputs.append(cmd)
             robot.dynamics(cmd)
             states.append(np.r_[state_3d(robot), robot.u])
-    return dict(step_x=x, step_d=d, step_u=u, step_after=np.array(after),
+    return dict(step_x=x, step_d=d, step_u=u, step_dt=dt, step_after=np.array(after),
                 step_applied=np.array(applied), replay_u=np.array(inputs),
                 replay_d=np.array(dist), replay_after=np.array(states),
                 replay_lengths=np.array([300, 150]))
+
+
+def f_d_3d(x, gains, demand):
+    """The desired acceleration f_d of B-2 at state x with ``gains`` and ``demand``."""
+    return (np.array([0.0, 0.0, G]) + demand[6:9] - gains[0] * (x[0:3] - demand[0:3])
+            - gains[1] * (x[3:6] - demand[3:6]))
 
 
 def b2():
@@ -275,6 +293,13 @@ def b2():
                                rng.uniform(-3, 3, (n, 3)), rng.uniform(-math.pi, math.pi, n)])
     for k in range(0, n, 5):                               # f_d straight up: no tilt
         demands[k, 0:2], demands[k, 3:5], demands[k, 6:8] = x[k, 0:2], x[k, 3:5], 0.0
+    redraw = np.random.default_rng(1713)
+    for k in range(n):       # the homework's domain: f_d up (e3 . z_d^E > 0, rotors only push)
+        while f_d_3d(x[k], gains[k], demands[k])[2] <= 0.2 * np.linalg.norm(
+                f_d_3d(x[k], gains[k], demands[k])):
+            demands[k, 8] = redraw.uniform(0.0, 3.0)       # a_d,z up ...
+            demands[k, 2] = redraw.uniform(x[k, 2] - 0.8, x[k, 2] + 0.8)   # ... p_d,z near p_z
+            demands[k, 5] = redraw.uniform(x[k, 5] - 1.0, x[k, 5] + 1.0)   # ... v_d,z near v_z
     u = []
     for k in range(n):
         robot = q3d.Quadrotor()
@@ -303,6 +328,11 @@ def b2():
     return out
 
 
+#: B-3's two runs (reset() between): K_I, A_s, lpf_alpha and dt all change between them,
+#: so that an estimator which keeps any of them from an earlier call is seen.
+B3_SETTINGS = ((2.5, -1.5, 0.4, 0.01), (5.0, -3.0, 0.1, 0.005))
+
+
 def b3():
     """The estimators along reference closed loops (a saturating setpoint, then the spiral,
     a reset in the middle), time-variant disturbance: per step the state the estimator
@@ -312,10 +342,12 @@ def b3():
     for method in ("integral", "l1"):
         robot = quiet(q3d.Quadrotor())
         robot.adaptive = method
-        robot.K_I, robot.A_s, robot.lpf_alpha = 2.5, -1.5, 0.4
         xs, last_u, p_ds, cmds, d_hats, resets = [], [], [], [], [], []
         for run, steps in enumerate((300, 160)):
             robot.reset()
+            K_I, A_s, lpf_alpha, dt = B3_SETTINGS[run]
+            robot.K_I, robot.dt = K_I, dt          # dt before A_s: A_s's setter drops the
+            robot.A_s, robot.lpf_alpha = A_s, lpf_alpha   # cached L1 gain
             for k in range(steps):
                 robot.d = np.array([0.5, math.sin(robot.t), math.cos(math.sqrt(2) * robot.t)])
                 if k < 180:
@@ -333,7 +365,7 @@ def b3():
         out.update({f"{method}_x": np.array(xs), f"{method}_last_u": np.array(last_u),
                     f"{method}_p_d": np.array(p_ds), f"{method}_u": np.array(cmds),
                     f"{method}_d_hat": np.array(d_hats), f"{method}_reset": np.array(resets)})
-    out["settings"] = np.array([2.5, -1.5, 0.4])             # K_I, A_s, lpf_alpha
+    out["settings"] = np.array(B3_SETTINGS)          # per run: K_I, A_s, lpf_alpha, dt
     return out
 
 
