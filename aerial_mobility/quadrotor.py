@@ -210,7 +210,10 @@ class Quadrotor:
         - desired attitude ``R_d = R_AE R_EB``: ``R_AE`` = rotation about z by ``yaw_d``
           (world A from the yawed frame E); ``z_d = f_d/|f_d|``, ``z_d^E = R_AE^T z_d``,
           ``n = e3 x z_d^E``, ``rho = asin |n|``, ``R_EB`` = rotation about ``n/|n|``
-          by ``rho`` (identity when ``|n| = 0``), so that ``R_d e3 = z_d``
+          by ``rho`` (identity when ``|n| = 0``), so that ``R_d e3 = z_d``. Domain:
+          ``rho = asin |n|`` holds while f_d points up in frame E (``e3 . z_d^E > 0``,
+          the vehicle's working range: rotors only push); ``rho = atan2(|n|, e3 . z_d^E)``
+          agrees there and stays true beyond. Graded cases keep f_d up.
         - ``R_e = R_d^T R``, ``alpha = -K_Ptau vee(R_e - R_e^T) - K_Dtau (omega - omega_d)
           + alpha_d`` (here ``omega_d = alpha_d = 0``)
         - ``tau = J alpha + omega x J omega``, ``u = B^-1 [T, tau]``

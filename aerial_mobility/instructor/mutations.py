@@ -1,6 +1,6 @@
 """The mistakes students make, as source patches of the solution, and the grades they get.
 
-    python -m aerial_mobility.instructor.mutations [--only NAME ... | --own] [--markdown PATH]
+    python -m aerial_mobility.instructor.mutations [--only NAME ... | --own | --held-out] [--markdown PATH]
 
 Each entry of :data:`CATALOGUE` patches the instructor's solution (exact text, which must
 occur once) and is graded with the hidden tests; the same run gives the grade of the public
@@ -353,6 +353,59 @@ OWN = [
 CATALOGUE += OWN
 
 
+#: Written for issue 28 from what each function reads (every input varied between calls)
+#: and from the homework's formulas (correct variants inside their domain).
+HELD_OUT = [
+    C("b2_rho_atan2", "B-2", "rho = atan2(|n|, e3 . z_d^E) (true beyond the homework's domain)",
+      (F3D, "rho = math.asin(min(n_norm, 1.0))", "rho = math.atan2(n_norm, z_d_E[2])")),
+    C("b2_rho_acos", "B-2", "rho = acos(e3 . z_d^E), clipped to [-1, 1]",
+      (F3D, "rho = math.asin(min(n_norm, 1.0))", "rho = math.acos(max(-1.0, min(1.0, z_d_E[2])))")),
+    C("a1_noise_normal_scale", "A-1", "noise drawn as rng.normal(0, sigma, n) (the same stream)",
+      (F2D, "self.dt * self.sigma_t * self.rng.standard_normal(2)",
+       "self.dt * self.rng.normal(0.0, self.sigma_t, 2)"),
+      (F2D, "self.dt * self.sigma_r * self.rng.standard_normal())",
+       "self.dt * self.rng.normal(0.0, self.sigma_r))")),
+    C("b3_gain_keyed", "B-3", "the L1 gain cached per (A_s, dt) instead of reset by A_s's setter",
+      (F3D, "        if self._l1_gain is None:\n            e = math.exp(self.A_s * self.dt)",
+       "        if getattr(self, '_l1_key', None) != (self.A_s, self.dt):\n"
+       "            self._l1_key = (self.A_s, self.dt)\n            e = math.exp(self.A_s * self.dt)")),
+    C("b3_integral_sum", "B-3", "the starter's plain sum of errors, d_hat = K_I dt sum",
+      (F3D, "self.int_e_p = self.int_e_p + (self.p - p_d) * self.dt\n        self.d_hat = self.K_I * self.int_e_p",
+       "self.int_e_p = self.int_e_p + (self.p - p_d)\n        self.d_hat = self.K_I * self.dt * self.int_e_p")),
+    M("b3_l1_gain_once", "B-3", "the L1 gain computed once per vehicle: a later A_s is ignored",
+      (F3D, "        self._l1_gain = None          # recomputed once by _l1_update for the new A_s",
+       "        if not hasattr(self, '_l1_gain'):\n            self._l1_gain = None")),
+    M("a1_global_rng", "A-1", "noise from numpy's global generator instead of self.rng",
+      (F2D, "self.dt * self.sigma_t * self.rng.standard_normal(2)",
+       "self.dt * self.sigma_t * np.random.standard_normal(2)"),
+      (F2D, "self.dt * self.sigma_r * self.rng.standard_normal())",
+       "self.dt * self.sigma_r * np.random.standard_normal())")),
+    M("b1_global_rng", "B-1", "noise from numpy's global generator instead of self.rng",
+      (F3D, "self.dt * self.sigma_t * self.rng.standard_normal(3)",
+       "self.dt * self.sigma_t * np.random.standard_normal(3)"),
+      (F3D, "self.dt * self.sigma_r * self.rng.standard_normal(3))",
+       "self.dt * self.sigma_r * np.random.standard_normal(3))")),
+    M("a1_dt_literal", "A-1", "p advanced by 0.01 s (a literal) instead of dt",
+      (F2D, "self.p = self.p + self.dt * pdot", "self.p = self.p + 0.01 * pdot")),
+    M("b3_integral_dt_literal", "B-3", "the error integrated with 0.01 s (a literal) instead of dt",
+      (F3D, "self.int_e_p = self.int_e_p + (self.p - p_d) * self.dt",
+       "self.int_e_p = self.int_e_p + (self.p - p_d) * 0.01")),
+    M("a2_gains_kept", "A-2", "the gains read at the first call and kept: later gains ignored",
+      (F2D, "        f_d = (np.array([0.0, self.g]) + a_d\n               - self.K_P * (self.p - p_d) - self.K_D * (self.v - v_d))",
+       "        if not hasattr(self, '_gains'):\n"
+       "            self._gains = (self.K_P, self.K_D, self.K_Ptau, self.K_Dtau)\n"
+       "        K_P, K_D, K_Ptau, K_Dtau = self._gains\n"
+       "        f_d = (np.array([0.0, self.g]) + a_d\n               - K_P * (self.p - p_d) - K_D * (self.v - v_d))"),
+      (F2D, "tau = self.J * (-self.K_Ptau * (self.theta - theta_d)\n                        - self.K_Dtau * (self.omega - omega_d) + tau_d)",
+       "tau = self.J * (-K_Ptau * (self.theta - theta_d)\n                        - K_Dtau * (self.omega - omega_d) + tau_d)")),
+    M("a3_gain_kept", "A-3", "K read at the first linear_control and kept: new weights ignored",
+      (F2D, "        U = -self.K_lqr @ (x - x_d)",
+       "        if not hasattr(self, '_K_first'):\n            self._K_first = self.K_lqr\n"
+       "        U = -self._K_first @ (x - x_d)")),
+]
+CATALOGUE += HELD_OUT
+
+
 def apply(mutation, out, root=grade.ROOT):
     """Write the student files with ``mutation`` applied under ``out`` (a submission)."""
     texts = {rel: (root / rel).read_text() for rel in grade.student_files(root)}
@@ -438,6 +491,8 @@ def main(argv=None):
     parser.add_argument("--only", nargs="+", metavar="NAME", help="grade only these entries")
     parser.add_argument("--own", action="store_true",
                         help="grade only the entries written from first principles (OWN)")
+    parser.add_argument("--held-out", action="store_true",
+                        help="grade only the entries written for issue 28 (HELD_OUT)")
     parser.add_argument("--markdown", metavar="PATH", help="also write the table as Markdown")
     parser.add_argument("--unisolated", action="store_true", help="passed on to the grader")
     args = parser.parse_args(argv)
@@ -446,7 +501,7 @@ def main(argv=None):
     if unknown:
         print(f"mutations: error: no entry {', '.join(unknown)}", file=sys.stderr)
         return 2
-    pool = OWN if args.own else CATALOGUE
+    pool = OWN if args.own else HELD_OUT if args.held_out else CATALOGUE
     entries = [m for m in pool if not args.only or m.name in args.only]
     options = {"unisolated": args.unisolated}
     try:
