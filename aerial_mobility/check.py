@@ -49,6 +49,7 @@ def run_tests(problems, root=ROOT):
         try:
             proc = subprocess.Popen(
                 [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-o", "addopts=",
+                 "--continue-on-collection-errors",
                  "--rootdir", str(root), "-m", selection, *files],
                 cwd=root, env=env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
                 pass_fds=(write_fd,))
