@@ -103,17 +103,18 @@ def test_b1_one_step_from_tabulated_states():
     data = table("B-1")
     seq, refs = Sequence(Quadrotor()), []
     seq.put(sigma_t=0.0, sigma_r=0.0)
-    cases = list(zip(data["step_x"], data["step_d"], data["step_u"], data["step_dt"]))
-    for k, (x, d, u, dt) in enumerate(cases):
+    cases = list(zip(data["step_x"], data["step_d"], data["step_u"], data["step_dt"],
+                     data["step_m"]))
+    for k, (x, d, u, dt, m) in enumerate(cases):
         seq.mark(f"tabulated state {k}")
-        seq.set("dt", float(dt))
+        seq.put(dt=float(dt), m=float(m))
         put_ops(seq, x)
         seq.set("d", d.copy())
         seq.call("dynamics", u.copy() if k % 2 else [float(c) for c in u])
         refs.append(record_state(seq))
     results = run(seq)
-    for k, (x, d, u, dt) in enumerate(cases):
-        check_call("Quadrotor.dynamics", dict(**state(x), d=d, u=u, dt=dt, noise="off"),
+    for k, (x, d, u, dt, m) in enumerate(cases):
+        check_call("Quadrotor.dynamics", dict(**state(x), d=d, u=u, dt=dt, m=m, noise="off"),
                    after_step(values(results, refs[k]), data["step_after"][k],
                               data["step_applied"][k]), where=f" (tabulated state {k})")
 
@@ -274,11 +275,13 @@ def command_op(seq, d):
 def test_b2_cascaded_control_at_tabulated_states():
     """60 states within 60 degrees of level, any yaw, gains in the hint ranges, f_d
     pointing up (the homework's domain: rotors only push); every fifth with f_d straight
-    up (no tilt: |n| = 0). One vehicle, its gains changed between the calls."""
+    up (no tilt: |n| = 0). One vehicle, its gains (and for some m and J) changed between
+    the calls."""
     data = table("B-2")
     seq, refs = Sequence(Quadrotor()), []
     for k in range(len(data["x"])):
         seq.mark(f"tabulated case {k}")
+        seq.put(m=float(data["m"][k]), J=data["J"][k].copy())
         put_ops(seq, data["x"][k])
         gain_ops(seq, data["gains"][k])
         refs.append(command_op(seq, data["demands"][k]))
@@ -287,7 +290,8 @@ def test_b2_cascaded_control_at_tabulated_states():
     for k in range(len(data["x"])):
         check_call("Quadrotor.cascaded_control",
                    dict(**state(data["x"][k]), **dict(zip(GAIN_NAMES, data["gains"][k])),
-                        **demands(data["demands"][k])),
+                        **demands(data["demands"][k]), m=data["m"][k],
+                        J_diag=np.diag(data["J"][k])),
                    control_quantities(results[refs[k].index], data["u"][k]),
                    where=f" (tabulated case {k})")
 

@@ -70,21 +70,23 @@ def gain_ops(seq, gains):
 @pytest.mark.A1(weight=0.75)
 def test_a1_one_step_from_tabulated_states():
     """Noise off: one step from 40 states (hover among them), rotor forces in and out of
-    [umin, umax], dt = 0.01 s and, from state 8 on, 0.02 s and 0.005 s: one vehicle,
-    its time step changed between the calls."""
+    [umin, umax], dt = 0.01 s and, from state 8 on, 0.02 s and 0.005 s, and another mass
+    and inertia for some: one vehicle, dt, m and J changed between the calls."""
     data = table("A-1")
     robot = Quadrotor_2D()
     seq, refs = Sequence(robot), []
     seq.put(sigma_t=0.0, sigma_r=0.0)
-    for k, (x, u, dt) in enumerate(zip(data["step_x"], data["step_u"], data["step_dt"])):
+    cases = list(zip(data["step_x"], data["step_u"], data["step_dt"], data["step_m"],
+                     data["step_J"]))
+    for k, (x, u, dt, m, J) in enumerate(cases):
         seq.mark(f"tabulated state {k}")
-        seq.set("dt", float(dt))
+        seq.put(dt=float(dt), m=float(m), J=float(J))
         put_ops(seq, x)
         seq.call("dynamics", u.copy() if k % 2 else [float(u[0]), float(u[1])])
         refs.append(record_state(seq))
     results = run(seq)
-    for k, (x, u, dt) in enumerate(zip(data["step_x"], data["step_u"], data["step_dt"])):
-        check_call("Quadrotor_2D.dynamics", dict(**state(x), u=u, dt=dt, noise="off"),
+    for k, (x, u, dt, m, J) in enumerate(cases):
+        check_call("Quadrotor_2D.dynamics", dict(**state(x), u=u, dt=dt, m=m, J=J, noise="off"),
                    after_step(values(results, refs[k]), data["step_after"][k],
                               data["step_applied"][k]), where=f" (tabulated state {k})")
 
@@ -217,11 +219,13 @@ def command_op(seq, d):
 @pytest.mark.A2(weight=1.5)
 def test_a2_cascaded_control_at_tabulated_states():
     """60 states, gains in the hint ranges, demands with f_d,y < 0 and with A-5's
-    feed-forward omega_d, tau_d: one vehicle, its gains changed between the calls."""
+    feed-forward omega_d, tau_d: one vehicle, its gains (and for some m and J) changed
+    between the calls."""
     data = table("A-2")
     seq, refs = Sequence(Quadrotor_2D()), []
     for k in range(len(data["x"])):
         seq.mark(f"tabulated case {k}")
+        seq.put(m=float(data["m"][k]), J=float(data["J"][k]))
         put_ops(seq, data["x"][k])
         gain_ops(seq, data["gains"][k])
         refs.append(command_op(seq, data["demands"][k]))
@@ -229,7 +233,7 @@ def test_a2_cascaded_control_at_tabulated_states():
     for k in range(len(data["x"])):
         check_call("Quadrotor_2D.cascaded_control",
                    dict(**state(data["x"][k]), **dict(zip(GAIN_NAMES, data["gains"][k])),
-                        **demands(data["demands"][k])),
+                        **demands(data["demands"][k]), m=data["m"][k], J=data["J"][k]),
                    [("u", results[refs[k].index], data["u"][k])], where=f" (tabulated case {k})")
 
 

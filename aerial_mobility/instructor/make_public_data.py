@@ -69,17 +69,29 @@ def step_dts(n):
     return dt
 
 
+def step_masses(n):
+    """The mass of each tabulated case: the assignment's 0.027 kg, and 0.032 kg for every
+    fourth case from 8 on (a function must read self.m, not a number kept from before)."""
+    m = np.full(n, 0.027)
+    m[10::4] = 0.032
+    return m
+
+
+J_2D, J_3D = 8.571710e-5, np.diag([8.571710e-5, 8.655602e-5, 15.261652e-5])
+
+
 def a1():
     rng = np.random.default_rng(1701)
     n = 40
     x = random_states_2d(rng, n)
     u = rng.uniform(-0.1, 0.35, (n, 2))                # in and out of [umin, umax]
     u[0] = 0.027 * G / 2                               # hover input at hover
-    dt = step_dts(n)
+    dt, mass = step_dts(n), step_masses(n)
+    inertia = np.where(mass == 0.027, J_2D, 9.6e-5)
     after, applied = [], []
     for k in range(n):
         robot = quiet(q2d.Quadrotor_2D())
-        robot.dt = float(dt[k])
+        robot.dt, robot.m, robot.J = float(dt[k]), float(mass[k]), float(inertia[k])
         put_2d(robot, x[k])
         robot.dynamics(u[k].copy())
         after.append(state_2d(robot))
@@ -99,7 +111,8 @@ def a1():
             inputs.append(cmd)
             robot.dynamics(cmd)
             states.append(np.r_[state_2d(robot), robot.u])
-    return dict(step_x=x, step_u=u, step_dt=dt, step_after=np.array(after),
+    return dict(step_x=x, step_u=u, step_dt=dt, step_m=mass, step_J=inertia,
+                step_after=np.array(after),
                 step_applied=np.array(applied), replay_u=np.array(inputs), replay_after=np.array(states),
                 replay_starts=np.array(starts), replay_lengths=np.array([200, 150]))
 
@@ -115,9 +128,12 @@ def a2():
     odd = np.arange(n) % 2 == 1                                    # A-5's feed-forward
     demands[odd, 6] = rng.uniform(-3, 3, odd.sum())
     demands[odd, 7] = rng.uniform(-30, 30, odd.sum())
+    mass = step_masses(n)
+    inertia = np.where(mass == 0.027, J_2D, 9.6e-5)
     u = []
     for k in range(n):
         robot = q2d.Quadrotor_2D()
+        robot.m, robot.J = float(mass[k]), float(inertia[k])
         put_2d(robot, x[k])
         _set_gains(robot, gains[k])
         d = demands[k]
@@ -150,7 +166,7 @@ def a2():
         loops[f"loop_{name}_x"] = np.array(xs)
         loops[f"loop_{name}_demands"] = dem
         loops[f"loop_{name}_u"] = np.array(us)
-    return dict(x=x, gains=gains, demands=demands, u=np.array(u), **loops)
+    return dict(x=x, gains=gains, m=mass, J=inertia, demands=demands, u=np.array(u), **loops)
 
 
 def a3():
@@ -250,11 +266,11 @@ def b1():
     d[::2] = 0.0
     u = rng.uniform(-0.05, 0.17, (n, 4))
     u[0] = 0.027 * G / 4
-    dt = step_dts(n)
+    dt, mass = step_dts(n), step_masses(n)
     after, applied = [], []
     for k in range(n):
         robot = quiet(q3d.Quadrotor())
-        robot.dt = float(dt[k])
+        robot.dt, robot.m = float(dt[k]), float(mass[k])
         put_3d(robot, x[k])
         robot.d = d[k].copy()
         robot.dynamics(u[k].copy())
@@ -272,7 +288,7 @@ def b1():
             inputs.append(cmd)
             robot.dynamics(cmd)
             states.append(np.r_[state_3d(robot), robot.u])
-    return dict(step_x=x, step_d=d, step_u=u, step_dt=dt, step_after=np.array(after),
+    return dict(step_x=x, step_d=d, step_u=u, step_dt=dt, step_m=mass, step_after=np.array(after),
                 step_applied=np.array(applied), replay_u=np.array(inputs),
                 replay_d=np.array(dist), replay_after=np.array(states),
                 replay_lengths=np.array([300, 150]))
@@ -300,16 +316,19 @@ def b2():
             demands[k, 8] = redraw.uniform(0.0, 3.0)       # a_d,z up ...
             demands[k, 2] = redraw.uniform(x[k, 2] - 0.8, x[k, 2] + 0.8)   # ... p_d,z near p_z
             demands[k, 5] = redraw.uniform(x[k, 5] - 1.0, x[k, 5] + 1.0)   # ... v_d,z near v_z
+    mass = step_masses(n)
+    inertia = np.array([J_3D if m == 0.027 else 1.1 * J_3D for m in mass])
     u = []
     for k in range(n):
         robot = q3d.Quadrotor()
+        robot.m, robot.J = float(mass[k]), inertia[k].copy()
         put_3d(robot, x[k])
         _set_gains(robot, gains[k])
         dm = demands[k]
         u.append(robot.cascaded_control(dm[0:3], dm[3:6], dm[6:9], dm[9]))
     t = np.r_[0.0, math.pi / 4, rng.uniform(0, 10, 30)]
     spiral = traj.Spiral().update(t)
-    out = dict(x=x, gains=gains, demands=demands, u=np.array(u), spiral_t=t, spiral_p=spiral.p,
+    out = dict(x=x, gains=gains, m=mass, J=inertia, demands=demands, u=np.array(u), spiral_t=t, spiral_p=spiral.p,
                spiral_v=spiral.v, spiral_a=spiral.a)
     ramp = traj.Spiral(traj.YawRamp(math.pi / 3, 3.0)).update(0.01 * np.arange(300))
     runs = {"spiral_yaw_ramp": np.column_stack([ramp.p, ramp.v, ramp.a, ramp.yaw]),

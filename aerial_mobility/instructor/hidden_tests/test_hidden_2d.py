@@ -39,7 +39,7 @@ def set_state(robot, rng):
 @pytest.mark.A1(weight=1.5)
 def test_a1_dynamics_matches_the_reference_at_random_states():
     """Noise off (the noise is tested by its statistics: a model may draw it in any order);
-    one vehicle, dt changed between the calls."""
+    one vehicle, dt (and for some m and J) changed between the calls."""
     rng = np.random.default_rng(101)
     seq, refs, wants = Sequence(S(seed=0)), [], []
     seq.put(sigma_t=0.0, sigma_r=0.0)
@@ -47,16 +47,17 @@ def test_a1_dynamics_matches_the_reference_at_random_states():
         x = random_state(np.random.default_rng(1000 + i))
         u = rng.uniform(-0.1, 0.35, 2)               # in and out of [umin, umax]
         dt = (0.01, 0.02, 0.005)[i % 3]
+        params = dict(m=0.031, J=9.2e-5) if i % 4 == 2 else dict(m=0.027, J=8.571710e-5)
         ref = quiet(R(seed=i))
         ref.dt = dt
-        for name, value in x.items():
+        for name, value in {**x, **params}.items():
             setattr(ref, name, value)
         ref.t, ref.step = 0.1 * i, i
         ref.dynamics(u.copy())
         wants.append({name: getattr(ref, name) for name in ("p", "v", "theta", "omega", "u", "t")})
         wants[-1]["step"] = ref.step
         seq.mark(f"state {i}")
-        seq.put(dt=dt, **x, t=0.1 * i, step=i)
+        seq.put(dt=dt, **params, **x, t=0.1 * i, step=i)
         seq.call("dynamics", u.copy() if i % 2 else list(u))
         refs.append({name: seq.get(name) for name in wants[-1]})
     results = run(seq, " (noise off)")
@@ -165,7 +166,7 @@ def random_demands(rng, i):
 
 @pytest.mark.A2(weight=3)
 def test_a2_cascaded_control_matches_the_reference_at_random_states():
-    """One vehicle, its gains changed between the calls."""
+    """One vehicle, its gains (and for some m and J) changed between the calls."""
     rng = np.random.default_rng(202)
     seq, refs, wants, labels = Sequence(S()), [], [], []
     for i in range(60):
@@ -173,12 +174,13 @@ def test_a2_cascaded_control_matches_the_reference_at_random_states():
         x = random_state(np.random.default_rng(2000 + i))
         p_d, v_d, a_d = random_demands(rng, i)
         ff = (rng.uniform(-3, 3), rng.uniform(-30, 30)) if i % 2 else ()   # A-5's omega_d, tau_d
+        params = dict(m=0.031, J=9.2e-5) if i % 4 == 2 else dict(m=0.027, J=8.571710e-5)
         ref = R()
-        for name, value in {**x, **gains}.items():
+        for name, value in {**x, **gains, **params}.items():
             setattr(ref, name, value)
         wants.append(ref.cascaded_control(p_d, v_d, a_d, *ff))
         seq.mark(f"state {i}")
-        seq.put(**x, **gains)
+        seq.put(**x, **gains, **params)
         refs.append(seq.call("cascaded_control", p_d.copy(), v_d.copy(), a_d.copy(), *ff))
         labels.append(f"Quadrotor_2D.cascaded_control (state {i}"
                       f"{', with omega_d, tau_d' if ff else ''})")

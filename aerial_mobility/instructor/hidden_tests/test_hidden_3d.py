@@ -68,13 +68,14 @@ def test_b1_dynamics_matches_the_reference_at_random_states():
         x = random_state(np.random.default_rng(1100 + i))
         u = rng.uniform(-0.05, 0.17, 4)                      # in and out of [umin, umax]
         dt = (0.01, 0.02, 0.005)[i % 3]
+        m = 0.031 if i % 4 == 2 else 0.027
         ref = quiet(R(seed=i))
-        set_attributes(ref, dict(x, d=d, dt=dt, t=0.1 * i, step=i))
+        set_attributes(ref, dict(x, d=d, dt=dt, m=m, t=0.1 * i, step=i))
         ref.dynamics(u.copy())
         wants.append({name: np.array(getattr(ref, name), dtype=float)
                       for name in ("p", "v", "omega", "u", "t", "q", "R")})
         seq.mark(f"state {i}")
-        seq.put(**x, d=d, dt=dt, t=0.1 * i, step=i)
+        seq.put(**x, d=d, dt=dt, m=m, t=0.1 * i, step=i)
         seq.call("dynamics", u.copy() if i % 2 else list(u))
         refs.append({name: seq.get(name) for name in wants[-1]})
     results = run(seq, " (noise off)")
@@ -216,11 +217,13 @@ def test_b2_cascaded_control_and_spiral_match_the_reference():
             v_d[2] = redraw.uniform(x["v"][2] - 1.0, x["v"][2] + 1.0)   # domain: f_d up
             a_d[2] = redraw.uniform(0.0, 3.0)
         yaw_d = rng.uniform(-math.pi, math.pi)
+        params = (dict(m=0.031, J=np.diag([9.0e-5, 9.1e-5, 16.0e-5])) if i % 4 == 2 else
+                  dict(m=0.027, J=np.diag([8.571710e-5, 8.655602e-5, 15.261652e-5])))
         ref = R()
-        set_attributes(ref, {**x, **gains})
+        set_attributes(ref, {**x, **gains, **params})
         wants.append(ref.cascaded_control(p_d, v_d, a_d, yaw_d))
         seq.mark(f"state {i}")
-        seq.put(**x, **gains)
+        seq.put(**x, **gains, **params)
         refs.append(seq.call("cascaded_control", p_d.copy(), v_d.copy(), a_d.copy(), yaw_d))
     results = run(seq)
     out = [thrust_torques(f"Quadrotor.cascaded_control (state {i})", results[r.index], want)
