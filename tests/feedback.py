@@ -61,7 +61,7 @@ def fail(text):
     pytest.fail(text, pytrace=False)
 
 
-def run(seq, what=""):
+def run_sequence(seq, what=""):
     """Run the Sequence ``seq`` (one round trip under the grader): its results.
 
     When an op raises, the test fails with one paragraph naming the method, the exception

@@ -14,7 +14,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from aerial_mobility import Quadrotor
-from feedback import check_call, check_sequence, describe, fail, noise_statistics, run, table
+from feedback import (check_call, check_sequence, describe, fail, noise_statistics,
+                      run_sequence, table)
 from sequence import Sequence
 
 ZERO = np.zeros(3)
@@ -112,7 +113,7 @@ def test_b1_one_step_from_tabulated_states():
         seq.set("d", d.copy())
         seq.call("dynamics", u.copy() if k % 2 else [float(c) for c in u])
         refs.append(record_state(seq))
-    results = run(seq)
+    results = run_sequence(seq)
     for k, (x, d, u, dt, m) in enumerate(cases):
         check_call("Quadrotor.dynamics", dict(**state(x), d=d, u=u, dt=dt, m=m, noise="off"),
                    after_step(values(results, refs[k]), data["step_after"][k],
@@ -156,7 +157,7 @@ def test_b1_noise_enters_the_velocities_with_the_assignments_statistics():
         twin_seq.set("d", data["step_d"][0].copy())
         twin_seq.call("dynamics", data["step_u"][0].copy())
         twin_refs.append(record_state(twin_seq, ("v", "omega")))
-    results, twin_results = run(seq), run(twin_seq)
+    results, twin_results = run_sequence(seq), run_sequence(twin_seq)
 
     residuals, origin, first = [], [], []
     for j, ref in enumerate(refs):
@@ -217,7 +218,7 @@ def test_b1_replays_the_inputs_of_a_reference_run():
             seq.set("d", data["replay_d"][offset + k].copy())
             seq.call("dynamics", data["replay_u"][offset + k].copy())
             refs.append(record_state(seq))
-    results = run(seq)
+    results = run_sequence(seq)
     for run_index in range(len(lengths)):
         offset = int(lengths[:run_index].sum())
 
@@ -245,7 +246,7 @@ def test_random_rotor_inputs_keep_the_quaternion_unit_and_u_clipped(inputs, seed
         seq.mark(f"step {k}")
         seq.call("dynamics", np.array(u))
         refs.append(record_state(seq, ("q", "R", "u")))
-    results = run(seq, f" (seed {seed}, noise on, random rotor forces)")
+    results = run_sequence(seq, f" (seed {seed}, noise on, random rotor forces)")
     umax = 0.012 * 9.81
     for k, (u, ref) in enumerate(zip(inputs, refs)):
         got = values(results, ref)
@@ -286,7 +287,7 @@ def test_b2_cascaded_control_at_tabulated_states():
         gain_ops(seq, data["gains"][k])
         refs.append(command_op(seq, data["demands"][k]))
     with np.errstate(divide="raise", invalid="raise"):
-        results = run(seq)
+        results = run_sequence(seq)
     for k in range(len(data["x"])):
         check_call("Quadrotor.cascaded_control",
                    dict(**state(data["x"][k]), **dict(zip(GAIN_NAMES, data["gains"][k])),
@@ -308,7 +309,7 @@ def test_b2_cascaded_control_along_a_reference_closed_loop(run_name):
         seq.mark(f"step {k} (t = {k * 0.01:.2f} s) of the {run_name} run")
         put_ops(seq, x)
         refs.append(command_op(seq, d))
-    results = run(seq)
+    results = run_sequence(seq)
 
     def steps():
         for k, (x, d, want) in enumerate(zip(xs, ds, us)):
@@ -399,7 +400,7 @@ def estimator_run(data, method):
         times.append(t)
         runs.append(run_index)
         k_run += 1
-    results = run(seq)
+    results = run_sequence(seq)
 
     def steps():
         for k in range(len(x_all)):
@@ -449,7 +450,7 @@ def test_b3_integral_estimate_of_a_constant_error():
         seq.set("p", np.array(e))
         seq.call("_integral_update", np.zeros(3))
         refs.append(seq.get("d_hat"))
-    results = run(seq)
+    results = run_sequence(seq)
     for n in range(1, 41):
         steps = n if n < 21 else n - 20
         check_call("Quadrotor._integral_update", dict(p=e, p_d=ZERO, K_I=3.0, calls=steps,
@@ -474,7 +475,7 @@ def test_b3_l1_estimate_of_a_constant_disturbance():
         seq.call("_l1_predict", hover)
         v = v + 0.01 * d                             # what the hover thrust and d do
     d_hat = seq.get("d_hat")
-    got = np.asarray(run(seq, " (hover thrust, constant disturbance)")[d_hat.index], dtype=float)
+    got = np.asarray(run_sequence(seq, " (hover thrust, constant disturbance)")[d_hat.index], dtype=float)
     if not (got.shape == (3,) and np.all(np.isfinite(got)) and np.linalg.norm(got - d) < 0.05 * np.linalg.norm(d)):
         fail(f"Quadrotor._l1_update/_l1_predict at hover under a constant disturbance "
              f"{describe(d=d, A_s=-2.0, lpf_alpha=0.3)} (hover thrust, v growing by dt d per step): "
@@ -515,7 +516,7 @@ def test_yaw_only_setpoint_turns_about_z_without_moving():
     for _ in range(400):                         # a closed loop of your functions: one run
         seq.call("dynamics", seq.call("cascaded_control", ZERO, ZERO, ZERO, 0.5))
     rpy, p = seq.get("euler_rpy"), seq.get("p")
-    results = run(seq)
+    results = run_sequence(seq)
     roll, pitch, yaw = results[rpy.index]
     p = results[p.index]
     assert yaw == pytest.approx(0.5, abs=1e-3)

@@ -12,7 +12,8 @@ import scipy.linalg
 
 from aerial_mobility import Quadrotor_2D
 from aerial_mobility.quadrotor_2d import lqr_hover_model
-from feedback import check_call, check_sequence, describe, fail, noise_statistics, run, table
+from feedback import (check_call, check_sequence, describe, fail, noise_statistics,
+                      run_sequence, table)
 from sequence import Sequence
 
 GAIN_NAMES = ("K_P", "K_D", "K_Ptau", "K_Dtau")
@@ -84,7 +85,7 @@ def test_a1_one_step_from_tabulated_states():
         put_ops(seq, x)
         seq.call("dynamics", u.copy() if k % 2 else [float(u[0]), float(u[1])])
         refs.append(record_state(seq))
-    results = run(seq)
+    results = run_sequence(seq)
     for k, (x, u, dt, m, J) in enumerate(cases):
         check_call("Quadrotor_2D.dynamics", dict(**state(x), u=u, dt=dt, m=m, J=J, noise="off"),
                    after_step(values(results, refs[k]), data["step_after"][k],
@@ -127,7 +128,7 @@ def test_a1_noise_enters_the_velocities_with_the_assignments_statistics():
         put_ops(twin_seq, data["step_x"][0])
         twin_seq.call("dynamics", data["step_u"][0].copy())
         twin_refs.append(record_state(twin_seq, ("v", "omega")))
-    results, twin_results = run(seq), run(twin_seq)
+    results, twin_results = run_sequence(seq), run_sequence(twin_seq)
 
     residuals, origin, first = [], [], []
     for j, ref in enumerate(refs):
@@ -190,7 +191,7 @@ def test_a1_replays_the_inputs_of_a_reference_run():
             seq.mark(f"step {k} (t = {k * 0.01:.2f} s) of run {run_index + 1}")
             seq.call("dynamics", data["replay_u"][offset + k].copy())
             refs.append(record_state(seq))
-    results = run(seq)
+    results = run_sequence(seq)
     for run_index, start in enumerate(data["replay_starts"]):
         offset = int(lengths[:run_index].sum())
 
@@ -229,7 +230,7 @@ def test_a2_cascaded_control_at_tabulated_states():
         put_ops(seq, data["x"][k])
         gain_ops(seq, data["gains"][k])
         refs.append(command_op(seq, data["demands"][k]))
-    results = run(seq)
+    results = run_sequence(seq)
     for k in range(len(data["x"])):
         check_call("Quadrotor_2D.cascaded_control",
                    dict(**state(data["x"][k]), **dict(zip(GAIN_NAMES, data["gains"][k])),
@@ -251,7 +252,7 @@ def test_a2_cascaded_control_along_a_reference_closed_loop(run_name):
         seq.mark(f"step {k} (t = {k * 0.01:.2f} s) of the {run_name} run")
         put_ops(seq, x)
         refs.append(command_op(seq, d))
-    results = run(seq)
+    results = run_sequence(seq)
 
     def steps():
         for k, (x, d, want) in enumerate(zip(xs, ds, us)):
@@ -290,7 +291,7 @@ def test_lqr_gain_equals_an_independent_riccati_solution():
     seq.mark("set_lqr_weights(Q, R) with the weights below")
     seq.call("set_lqr_weights", Q, R)
     K = seq.get("K_lqr")
-    results = run(seq, f" with Q = diag{tuple(np.diag(Q))}, R = diag{tuple(np.diag(R))}")
+    results = run_sequence(seq, f" with Q = diag{tuple(np.diag(Q))}, R = diag{tuple(np.diag(R))}")
     P = scipy.linalg.solve_continuous_are(A, B, Q, R)
     check_call("Quadrotor_2D.K_lqr (from lqr_hover_model)", dict(Q=np.diag(Q), R=np.diag(R)),
                [("K_lqr", results[K.index], np.linalg.solve(R, B.T @ P))], rtol=1e-6, atol=1e-6)
@@ -305,7 +306,7 @@ def test_a3_lqr_gain_for_tabulated_weights():
         seq.mark(f"set_lqr_weights(diag{tuple(Q)}, diag{tuple(R)})")
         seq.call("set_lqr_weights", np.diag(Q), np.diag(R))
         refs.append(seq.get("K_lqr"))
-    results = run(seq)
+    results = run_sequence(seq)
     for i, (Q, R) in enumerate(zip(data["Q"], data["R"])):
         check_call("Quadrotor_2D.K_lqr (control.lqr on lqr_hover_model(g))",
                    dict(Q_diag=Q, R_diag=R), [("K_lqr", results[refs[i].index], data["K"][i])],
@@ -324,7 +325,7 @@ def test_a3_linear_control_at_tabulated_states():
             seq.call("set_lqr_weights", np.diag(Q), np.diag(R))
         put_ops(seq, data["x"][k])
         refs.append(seq.call("linear_control", data["p_d"][k].copy()))
-    results = run(seq)
+    results = run_sequence(seq)
     for k in range(len(data["x"])):
         Q, R = data["Q"][k // 5], data["R"][k // 5]
         check_call("Quadrotor_2D.linear_control",
@@ -344,7 +345,7 @@ def test_a3_linear_control_along_a_reference_closed_loop():
         seq.mark(f"step {k % 200} (t = {(k % 200) * 0.01:.2f} s) of LQR run {k // 200 + 1}")
         put_ops(seq, x)
         refs.append(seq.call("linear_control", p_d.copy()))
-    results = run(seq)
+    results = run_sequence(seq)
 
     def steps():
         for k, (x, p_d, want) in enumerate(zip(data["loop_x"], data["loop_p_d"], data["loop_u"])):
@@ -398,7 +399,7 @@ def test_hover_controllers_keep_hover(controller):
     for _ in range(200):                        # a closed loop of your functions: one run
         seq.call("dynamics", controller(seq))
     p, u = seq.get("p"), seq.get("u")
-    results = run(seq)
+    results = run_sequence(seq)
     np.testing.assert_allclose(results[p.index], 0, atol=1e-10)
     np.testing.assert_allclose(results[u.index], [r.m * r.g / 2] * 2, rtol=1e-12)
 

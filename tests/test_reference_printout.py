@@ -68,7 +68,7 @@ def test_question_1_prints_the_reference(run, script, reference):
 def printout_from_the_api(vehicle, u, labels):
     """Question 1 through the API, one Sequence: noise off, 21 steps of the constant input
     u; the values after steps 0, 10 and 20 as ``[(label, value)]`` in the printout's order."""
-    from feedback import run as run_sequence
+    from feedback import run_sequence
     from sequence import Sequence
     seq, refs = Sequence(vehicle), []
     seq.put(sigma_t=0.0, sigma_r=0.0)

@@ -14,7 +14,7 @@ import pytest
 import am_reference.quadrotor as ref_3d
 import am_reference.quadrotor_2d as ref_2d
 import am_reference.trajectories as ref_traj
-from feedback import run as run_sequence
+from feedback import run_sequence
 from sequence import Sequence
 
 
