@@ -18,6 +18,7 @@ from hidden_support import (STATE_2D, Sequence, check, compare_runs, fail, fly, 
 
 R = ref_2d.Quadrotor_2D
 G = 9.81
+DT_NOISE = 0.02          # the noise tests' time step: the noise and the step scale with dt
 
 
 def S(seed=None):
@@ -79,19 +80,19 @@ def cascaded_setpoints(robot, k, t):
 
 @pytest.mark.A1(weight=1.25)
 def test_a1_closed_loop_with_the_reference_controller():
-    """The reference closed loop (cascaded law, noise off; then a reset and a tilted,
-    spinning start): the student's model, put in each state, must step to the next."""
+    """The reference closed loop (cascaded law, noise off; then a reset, a tilted, spinning
+    start and dt = 0.005 s): the student's model, put in each state, must step to the next."""
     model = quiet(R(seed=5))
     first = reference_loop(model, cascaded_setpoints, 250, STATE_2D)
     model.reset(seed=6)
-    model.theta, model.omega = 0.4, -2.0
+    model.theta, model.omega, model.dt = 0.4, -2.0, 0.005     # and another time step
     second = reference_loop(model, lambda r, k, t: cascaded_setpoints(r, 150 + k, t), 150,
                             STATE_2D)
     seq = Sequence(S(seed=5))
     seq.put(sigma_t=0.0, sigma_r=0.0)
     refs = force_model(seq, first, STATE_2D, "the setpoint run")
     seq.call("reset", seed=6)
-    seq.put(sigma_t=0.0, sigma_r=0.0)
+    seq.put(sigma_t=0.0, sigma_r=0.0, dt=0.005)
     refs2 = force_model(seq, second, STATE_2D, "the run after reset(seed=6)")
     results = run(seq, " (noise off)")
     check([model_departs("A-1 model along the reference cascaded run", results, refs, first,
@@ -102,7 +103,7 @@ def test_a1_closed_loop_with_the_reference_controller():
 
 @pytest.mark.A1(weight=3.75, timeout=300)
 def test_a1_noise_statistics_at_random_states():
-    """Noise on, other sigmas and seeds: p, theta, u as the noise-free reference; v and
+    """Noise on, other sigmas and seeds, dt = 0.02 s: p, theta, u as the noise-free reference; v and
     omega the reference plus independent normal noise of standard deviation dt sigma,
     drawn from self.rng (reset(seed) replays it)."""
     rng = np.random.default_rng(111)
@@ -115,7 +116,12 @@ def test_a1_noise_statistics_at_random_states():
 
     def make():
         robot = S(seed=77)
-        robot.sigma_t, robot.sigma_r = sigma_t, sigma_r
+        robot.sigma_t, robot.sigma_r, robot.dt = sigma_t, sigma_r, DT_NOISE
+        return robot
+
+    def make_reference():
+        robot = R()
+        robot.dt = DT_NOISE
         return robot
 
     def put(target, x):
@@ -128,8 +134,8 @@ def test_a1_noise_statistics_at_random_states():
 
     def split(got):
         return (np.r_[got["p"], got["theta"], got["u"]], np.r_[got["v"], got["omega"]])
-    noise_check("Quadrotor_2D.dynamics", make, R, put, states, inputs, 250,
-                (0.01 * sigma_t, 0.01 * sigma_t, 0.01 * sigma_r), ("v[0]", "v[1]", "omega"),
+    noise_check("Quadrotor_2D.dynamics", make, make_reference, put, states, inputs, 250,
+                (DT_NOISE * sigma_t, DT_NOISE * sigma_t, DT_NOISE * sigma_r), ("v[0]", "v[1]", "omega"),
                 split, seed=77)
 
 

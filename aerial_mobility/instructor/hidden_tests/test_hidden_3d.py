@@ -19,6 +19,7 @@ from hidden_support import (STATE_3D, Sequence, check, fail, force_law, force_mo
 R = ref_3d.Quadrotor
 ZERO = np.zeros(3)
 G = 9.81
+DT_NOISE = 0.02          # the noise tests' time step: the noise and the step scale with dt
 MODEL_READ = ("p", "v", "R", "omega")              # R, not q: q and -q are one attitude
 
 
@@ -104,13 +105,13 @@ def test_b1_closed_loop_with_the_reference_controller():
     first = reference_loop(model, control, 300, STATE_3D,
                            lambda t: np.array([0.5, math.sin(t), 1.0]))
     model.reset(seed=42)
-    model.omega = np.array([1.0, -2.0, 0.5])
+    model.omega, model.dt = np.array([1.0, -2.0, 0.5]), 0.005     # and another time step
     second = reference_loop(model, control, 150, STATE_3D, lambda t: ZERO.copy())
     seq = Sequence(S(seed=41))
     seq.put(sigma_t=0.0, sigma_r=0.0)
     refs = force_model(seq, first, STATE_3D, "the spiral run", read=MODEL_READ)
     seq.call("reset", seed=42)
-    seq.put(sigma_t=0.0, sigma_r=0.0)
+    seq.put(sigma_t=0.0, sigma_r=0.0, dt=0.005)
     refs2 = force_model(seq, second, STATE_3D, "the run after reset(seed=42)", read=MODEL_READ)
     results = run(seq, " (noise off)")
     check([model_departs("B-1 model along the reference spiral run (disturbance on)", results,
@@ -121,7 +122,7 @@ def test_b1_closed_loop_with_the_reference_controller():
 
 @pytest.mark.B1(weight=6, timeout=300)
 def test_b1_noise_statistics_at_random_states():
-    """Noise on, other sigmas and seeds, a disturbance: p, q, R, u as the noise-free
+    """Noise on, other sigmas and seeds, dt = 0.02 s, a disturbance: p, q, R, u as the noise-free
     reference; v and omega the reference plus independent normal noise of standard
     deviation dt sigma, drawn from self.rng (reset(seed) replays it)."""
     rng = np.random.default_rng(222)
@@ -135,7 +136,12 @@ def test_b1_noise_statistics_at_random_states():
 
     def make():
         robot = S(seed=78)
-        robot.sigma_t, robot.sigma_r = sigma_t, sigma_r
+        robot.sigma_t, robot.sigma_r, robot.dt = sigma_t, sigma_r, DT_NOISE
+        return robot
+
+    def make_reference():
+        robot = R()
+        robot.dt = DT_NOISE
         return robot
 
     def put(target, x):
@@ -150,8 +156,8 @@ def test_b1_noise_statistics_at_random_states():
         q = np.asarray(got["q"], dtype=float)
         return (np.r_[got["p"], q * np.sign(q[0]), np.ravel(got["R"]), got["u"]],
                 np.r_[got["v"], got["omega"]])
-    noise_check("Quadrotor.dynamics", make, R, put, states, inputs, 250,
-                (0.01 * sigma_t,) * 3 + (0.01 * sigma_r,) * 3,
+    noise_check("Quadrotor.dynamics", make, make_reference, put, states, inputs, 250,
+                (DT_NOISE * sigma_t,) * 3 + (DT_NOISE * sigma_r,) * 3,
                 ("v[0]", "v[1]", "v[2]", "omega[0]", "omega[1]", "omega[2]"), split, seed=78)
 
 
