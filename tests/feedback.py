@@ -5,7 +5,8 @@ tabulated from the instructor's solution (``tests/data/<problem>.npz``: inputs a
 outputs, no formulas). A failure names the function, the input (state, time, gains), the
 first quantity that differs, expected against got, and for a run the step at which it
 departs from the reference. It is raised with ``pytest.fail(..., pytrace=False)``: no
-traceback wall.
+traceback wall. Each run of the student's vehicle is one ``Sequence`` (tests/sequence.py;
+one round trip under the grader), run by ``run_sequence`` and compared afterwards.
 """
 from pathlib import Path
 
