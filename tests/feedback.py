@@ -5,7 +5,8 @@ tabulated from the instructor's solution (``tests/data/<problem>.npz``: inputs a
 outputs, no formulas). A failure names the function, the input (state, time, gains), the
 first quantity that differs, expected against got, and for a run the step at which it
 departs from the reference. It is raised with ``pytest.fail(..., pytrace=False)``: no
-traceback wall.
+traceback wall. Each run of the student's vehicle is one ``Sequence`` (tests/sequence.py;
+one round trip under the grader), run by ``run_sequence`` and compared afterwards.
 """
 from pathlib import Path
 
@@ -59,6 +60,30 @@ def differs(got, want, rtol=RTOL, atol=ATOL):
 def fail(text):
     """Fail the test with ``text`` only (no traceback)."""
     pytest.fail(text, pytrace=False)
+
+
+def run_sequence(seq, what=""):
+    """Run the Sequence ``seq`` (one round trip under the grader): its results.
+
+    When an op raises, the test fails with one paragraph naming the method, the exception
+    and the step it belongs to (the label of ``seq.mark``); ``NotImplementedError`` of a
+    stub goes through unchanged (the problem is "not started").
+    """
+    try:
+        return seq.run()
+    except NotImplementedError:
+        raise
+    except Exception as exc:
+        index = getattr(exc, "batch_index", None)
+        if index is None:
+            raise
+        op = seq.ops[index]
+        owner = type(seq.obj).__name__
+        action = {"call": f"{owner}.{op[1]}", "set": f"setting {owner}.{op[1]}",
+                  "get": f"reading {owner}.{op[1]}"}[op[0]]
+        label = seq.label_of(index)
+        at = f" at {label}" if label is not None else ""
+        fail(f"{action} raised {type(exc).__name__}: {exc}{at}{what}.")
 
 
 def check_call(function, inputs, quantities, rtol=RTOL, atol=ATOL, where=""):
