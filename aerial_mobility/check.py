@@ -22,7 +22,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-PROBLEMS = ("A-1", "A-2", "A-3", "A-4", "A-5", "B-1", "B-2", "B-3")
+from .problems import PROBLEMS
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -12,7 +12,7 @@ PACKAGE = ROOT / "aerial_mobility"
 
 #: Layer of each module (a module imports only modules of lower layers).
 LAYERS = {
-    "validation": 0, "math_utils": 0, "metrics": 0, "check": 0,
+    "validation": 0, "math_utils": 0, "metrics": 0, "check": 1,
     "trajectories": 1, "quadrotor_2d": 1, "quadrotor": 1,
     "course.files": 0, "course.runs": 2, "course.simulation": 2, "course.tables": 3,
     "course.batch": 3, "course.experiments": 4, "course.sweep": 5, "course.plotting": 5,
