@@ -251,3 +251,49 @@ def test_read_cpu_reads_both_formats(tmp_path):
     assert limits.read_cpu(str(tmp_path / "cpuacct.usage")) == 2.5
     assert limits.read_cpu(str(tmp_path / "cpu.stat")) == 1.5
     assert limits.read_cpu(None) is None and limits.read_cpu(str(tmp_path / "no")) is None
+
+
+class Stop(Exception):
+    pass
+
+
+def _stop(what):
+    raise Stop(what)
+
+
+class FrozenClock:
+    """A clock that never moves: what a process blocked (or asleep) shows."""
+    def seconds(self):
+        return 0.0
+
+
+def test_the_watchdog_stops_at_cpu_seconds_not_at_the_wall_clock():
+    clock = limits.CpuClock({"cpu": None})         # this process's own CPU
+    start = time.process_time()
+    with pytest.raises(Stop, match="cpu"):
+        with limits.watchdog(clock, 0.3, _stop, wall=3600):
+            while True:
+                pass
+    assert time.process_time() - start >= 0.3
+    assert signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)
+
+
+def test_the_watchdog_lets_a_slow_neighbour_be_and_stops_only_what_is_stuck():
+    before = signal.getsignal(signal.SIGALRM)
+    with limits.watchdog(FrozenClock(), 0.1, _stop, wall=3600):
+        time.sleep(1.0)                           # 1 s of wall, no CPU: goes on
+    with pytest.raises(Stop, match="wall"):
+        with limits.watchdog(FrozenClock(), 0.1, _stop, wall=0.5):
+            time.sleep(60)                         # stuck: stopped by the wall clock
+    assert signal.getsignal(signal.SIGALRM) is before
+
+
+def test_a_watchdog_inside_another_hands_the_ticks_back():
+    clock = limits.CpuClock({"cpu": None})
+    with pytest.raises(Stop, match="outer cpu"):
+        with limits.watchdog(clock, 0.3, lambda what: _stop("outer " + what), wall=3600):
+            with limits.watchdog(clock, 100, _stop, wall=3600):
+                pass
+            while True:
+                pass
+    assert signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)

@@ -1,4 +1,5 @@
-"""Runs as root (the grader): one grade's bounds as a whole — memory, processes, CPU time and
+"""Runs as root, in the grader (the groups) and in the trusted test process (the CPU clock and
+the watchdog of its time limits): one grade's bounds as a whole — memory, processes, CPU time and
 disk of the worker and of every process it starts, together.
 
 Per-process rlimits bound one process: 64 processes of 4 GiB each are 256 GiB. A grade is
@@ -12,8 +13,9 @@ therefore put in control groups of its own where the machine has them:
 The groups cap the sum over the worker and all its children at :data:`MEMORY` bytes
 (``memory.limit_in_bytes`` / ``memory.max``; the tmpfs pages written count too) and
 :data:`PIDS` tasks, and count their CPU time (``cpuacct.usage`` / ``cpu.stat``), which the
-test process compares with each test's time limit (:class:`CpuClock`): a busy neighbour
-slows a grade down without costing it a point.
+test process compares with each test's time limit (:class:`CpuClock`, :func:`watchdog`): a
+busy neighbour slows a grade down without costing it a point, and the wall clock stops only
+what is stuck (:data:`STUCK_FACTOR` times the limit without using it up).
 
 Where neither is usable (a container without a writable cgroup tree) the grade falls back
 to per-process limits whose product fits: :data:`FALLBACK_PIDS` processes (the grade's uid
@@ -31,6 +33,7 @@ files named by :meth:`Bounds.config` to enter the groups; it never imports this 
 >>> bounds = Bounds()                       # doctest: +SKIP
 >>> bounds.enter(pid); bounds.cpu_seconds(); bounds.close()
 """
+import contextlib
 import ctypes
 import os
 import re
@@ -47,6 +50,8 @@ FALLBACK_PIDS = 4         # without cgroups: processes of the grade's uid ...
 FALLBACK_MEMORY = (MEMORY - DISK) // FALLBACK_PIDS
 PREFIX = "am_grade_"      # the groups' names: am_grade_<grader pid>_<random>
 GiB, MiB = 1 << 30, 1 << 20
+STUCK_FACTOR = 5          # a time limit's wall clock: this many times its CPU seconds
+TICK = 0.5                # seconds between two looks of the watchdog
 
 
 def _size(n):
@@ -377,3 +382,31 @@ class CpuClock:
                     self.spent += self.last.pop(old)
                 self.last[pid] = value
         return own + self.spent + sum(self.last.values())
+
+
+@contextlib.contextmanager
+def watchdog(clock, seconds, on_limit, wall=None, restore=True):
+    """Call ``on_limit(what)`` (it raises) from SIGALRM once ``clock.seconds()`` has grown by
+    more than ``seconds`` (what = "cpu") or, stuck, the wall clock by more than ``wall``
+    (default :data:`STUCK_FACTOR` x ``seconds``; what = "wall"). The main thread only.
+    Afterwards the SIGALRM handler is restored, and its timer too if ``restore`` (a watchdog
+    inside another goes on with the outer one's ticks)."""
+    wall = STUCK_FACTOR * seconds if wall is None else wall
+    start, began = clock.seconds(), time.monotonic()
+
+    def look(signum, frame):
+        if clock.seconds() - start > seconds:
+            on_limit("cpu")
+        elif time.monotonic() - began > wall:
+            on_limit("wall")
+
+    previous = signal.signal(signal.SIGALRM, look)
+    outer = signal.setitimer(signal.ITIMER_REAL, TICK, TICK)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+        if restore and outer[0] > 0:
+            left = outer[0] - (time.monotonic() - began)
+            signal.setitimer(signal.ITIMER_REAL, max(left, 0.01), outer[1])
