@@ -24,21 +24,31 @@ PROBLEMS = {F2D: {"A-1", "A-2", "A-3"}, F3D: {"B-1", "B-2", "B-3"},
             FTRAJ: {"A-4", "A-5", "B-2"}}
 SLIPS = {
     "a syntax error": lambda b: b + b"\ndef broken(:\n    pass\n",
-    "a byte that is not UTF-8": lambda b: b.replace(b"import math", b"import math  # \xff", 1),
+    "a byte that is not UTF-8": lambda b: b.replace(b"import math", b"import math\nNOTE = '\xe9t\xe9'", 1),
     "an exception at import": lambda b: b + b"\nraise RuntimeError('at import')\n",
     "an endless loop at import": lambda b: b + b"\nwhile True:\n    pass\n",
     "an empty file": lambda b: b"",
 }
 
 
+#: Graded tests that run the command line: the course machinery reads the 2D vehicle's LQR
+#: weights when it is imported (course/experiments.py), so the 3D question needs
+#: quadrotor_2d.py too.
+COMMAND_LINE = "tests/test_reference_printout.py::test_question_1_prints_the_reference"
+
+
 def reaches(test, rel):
     """Does this graded test use the student's functions in ``rel``? B-2's tests of the
     spiral use trajectories.py, its other tests quadrotor.py."""
+    module, function = test.nodeid.split("::")[0], test.nodeid.split("::")[-1].split("[")[0]
+    if rel == F2D and test.nodeid.startswith(COMMAND_LINE):
+        return True
     if test.problem not in PROBLEMS[rel]:
         return False
     if test.problem != "B-2":
         return True
-    return ("spiral" in test.nodeid.lower()) == (rel == FTRAJ)
+    spiral = module.endswith("test_trajectories.py") or "spiral" in function
+    return spiral == (rel == FTRAJ)
 
 
 def expected_points(tests, rel):

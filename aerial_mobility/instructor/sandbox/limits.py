@@ -12,7 +12,8 @@ therefore put in control groups of its own where the machine has them:
 
 The groups cap the sum over the worker and all its children at :data:`MEMORY` bytes
 (``memory.limit_in_bytes`` / ``memory.max``; the tmpfs pages written count too) and
-:data:`PIDS` tasks, and count their CPU time (``cpuacct.usage`` / ``cpu.stat``), which the
+:data:`PIDS` tasks, share the CPU as one (``cpu``, where there: a grade of 60 busy processes
+weighs as much as one process beside it), and count their CPU time (``cpuacct.usage`` / ``cpu.stat``), which the
 test process compares with each test's time limit (:class:`CpuClock`, :func:`watchdog`): a
 busy neighbour slows a grade down without costing it a point, and the wall clock stops only
 what is stuck (:data:`STUCK_FACTOR` times the limit without using it up).
@@ -50,7 +51,7 @@ FALLBACK_PIDS = 4         # without cgroups: processes of the grade's uid ...
 FALLBACK_MEMORY = (MEMORY - DISK) // FALLBACK_PIDS
 PREFIX = "am_grade_"      # the groups' names: am_grade_<grader pid>_<random>
 GiB, MiB = 1 << 30, 1 << 20
-STUCK_FACTOR = 5          # a time limit's wall clock: this many times its CPU seconds
+STUCK_FACTOR = 3          # a time limit's wall clock: this many times its CPU seconds
 TICK = 0.5                # seconds between two looks of the watchdog
 
 
@@ -144,7 +145,7 @@ class Bounds:
         points = {}
         for point, fstype, options in mounts:
             if fstype == "cgroup":
-                for controller in ("memory", "pids", "cpuacct"):
+                for controller in ("memory", "pids", "cpuacct", "cpu"):
                     if controller in options and controller not in points:
                         points[controller] = point
         if "memory" not in points or "pids" not in points:
@@ -153,7 +154,15 @@ class Bounds:
             parent = os.path.join(point, own.get(controller, "/").lstrip("/"))
             _sweep(parent)
             path = os.path.join(parent, self.name)
-            os.mkdir(path, 0o700)
+            if path in self.dirs.values():          # co-mounted (cpu,cpuacct): one group
+                self.dirs[controller] = path
+                continue
+            try:
+                os.mkdir(path, 0o700)
+            except OSError:
+                if controller in ("memory", "pids"):
+                    raise
+                continue                            # no fair share or CPU count: fine
             self.dirs[controller] = path
         _write(os.path.join(self.dirs["memory"], "memory.limit_in_bytes"), str(self.memory))
         swap = os.path.join(self.dirs["memory"], "memory.memsw.limit_in_bytes")
@@ -169,16 +178,22 @@ class Bounds:
             return False
         parent = os.path.join(point, own.get("", "/").lstrip("/"))
         wanted = {"memory", "pids"}
-        if not wanted <= set(_read(os.path.join(parent, "cgroup.controllers")).split()):
+        available = set(_read(os.path.join(parent, "cgroup.controllers")).split())
+        if not wanted <= available:
             return False                            # e.g. a hybrid system's empty v2 tree
         control = os.path.join(parent, "cgroup.subtree_control")
         missing = wanted - set(_read(control).split())
         if missing:                                 # EBUSY where the parent has processes
             _write(control, " ".join(f"+{c}" for c in sorted(missing)))
+        if "cpu" in available and "cpu" not in _read(control).split():
+            try:                                    # a fair share of the CPU: optional
+                _write(control, "+cpu")
+            except OSError:
+                pass
         _sweep(parent)
         path = os.path.join(parent, self.name)
         os.mkdir(path, 0o700)
-        self.dirs = {"memory": path, "pids": path, "cpuacct": path}
+        self.dirs = {"memory": path, "pids": path, "cpuacct": path, "cpu": path}
         _write(os.path.join(path, "memory.max"), str(self.memory))
         if os.path.exists(os.path.join(path, "memory.swap.max")):
             _write(os.path.join(path, "memory.swap.max"), "0")
