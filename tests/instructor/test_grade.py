@@ -10,7 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from aerial_mobility.instructor import grade, gradescope, mutations, release
+from aerial_mobility.instructor import grading, mutations, release
+from aerial_mobility.instructor.gradescope import bundle as gradescope
 
 from conftest import ROOT
 
@@ -30,23 +31,24 @@ ENDLESS = mutations.Mutation(
     ((mutations.FTRAJ, "phase = 2 * t + np.pi / 2", "while True:\n            pass"),))
 
 
-def graded(tmp_path, *names, extra=(), **kw):
-    """The grade (hidden tests on) of the solution with these catalogue entries applied."""
+def graded(tmp_path, *names, extra=(), hidden=grading.HIDDEN_TESTS, **kw):
+    """The grade (hidden tests on unless told) of the solution with these catalogue entries
+    applied."""
     by_name = {m.name: m for m in mutations.CATALOGUE}
     patches = tuple(extra) + sum((by_name[n].patches for n in names), ())
     mutations.apply(mutations.Mutation("mixed", "", "", "", patches), tmp_path)
     start = time.monotonic()
-    result = grade.grade(tmp_path, grade.HIDDEN_TESTS, **kw, **options())
+    result = grading.grade(tmp_path, hidden, **kw, **options())
     return result, time.monotonic() - start
 
 
-@pytest.mark.slow
 def test_an_endless_loop_loses_its_tests_and_the_grade_ends(tmp_path):
-    result, seconds = graded(tmp_path, extra=ENDLESS.patches, test_time_limit=2)
+    """Public tests only, 1 s per test: each of A-4's tests loses its limit, the grade goes on."""
+    result, seconds = graded(tmp_path, extra=ENDLESS.patches, hidden=None, test_time_limit=1)
     points = {r["problem"]: r["points"] for r in result.rows}
     a4 = [t for t in result.tests if t.problem == "A-4"]
-    assert points["A-4"] == 0 and len(a4) == 6
-    assert all("time limit of 2 s reached" in t.reason for t in a4), [t.reason for t in a4]
+    assert points["A-4"] == 0 and len(a4) >= 3
+    assert all("time limit of 1 s reached" in t.reason for t in a4), [t.reason for t in a4]
     assert seconds < 300
 
 
@@ -54,13 +56,13 @@ def test_a_mistake_costs_its_own_problem_only_and_a_rewrite_nothing(tmp_path):
     """The L1 predictor on the commanded thrust (B-3) with LQR from scipy's Riccati (A-3)."""
     result, _ = graded(tmp_path, "b3_commanded_thrust", "a3_rewrite_riccati")
     points = {r["problem"]: r["points"] for r in result.rows}
-    assert points["B-3"] <= grade.POINTS["B-3"] / 2
+    assert points["B-3"] <= grading.POINTS["B-3"] / 2
     assert {p: v for p, v in points.items() if p != "B-3"} == {
-        p: v for p, v in grade.POINTS.items() if p != "B-3"}
+        p: v for p, v in grading.POINTS.items() if p != "B-3"}
     assert result.hidden and result.total == 100 - (15 - points["B-3"])
-    weights = {p: sum(t.weight for t in result.tests if t.problem == p) for p in grade.POINTS}
-    assert weights == grade.POINTS                             # public + hidden = points
-    text = grade.format_grade(result)
+    weights = {p: sum(t.weight for t in result.tests if t.problem == p) for p in grading.POINTS}
+    assert weights == grading.POINTS                             # public + hidden = points
+    text = grading.format_grade(result)
     assert "B-3: " in text and "test_b3_closed_loops" in text and "departs from the reference" in text
 
 
@@ -69,10 +71,9 @@ def test_every_catalogue_entry_patches_the_current_solution(tmp_path):
     for m in mutations.CATALOGUE:
         mutations.apply(m, tmp_path / m.name)
         kinds.setdefault(m.problem, set()).add(m.kind)
-    assert all(kinds[p] == {"mistake", "rewrite"} for p in grade.POINTS), kinds
+    assert all(kinds[p] == {"mistake", "rewrite"} for p in grading.POINTS), kinds
 
 
-@pytest.mark.slow
 def test_the_gradescope_bundle_grades_a_round_trip_submission(tmp_path):
     """run_autograder on a fake /autograder: the student's project as Gradescope lays it out."""
     root = tmp_path / "autograder"
@@ -191,24 +192,51 @@ def records(extra=(), modules=None, project=Path("/x/project")):
 
 
 def test_a_test_without_a_result_counts_as_failed_and_strangers_are_refused():
-    tests, finished = grade.collect_results(records(), Path("/x/project"), False, [], False)
+    tests, finished = grading.collect_results(records(), Path("/x/project"), False, [], False)
     by_id = {t.nodeid: t for t in tests}
     assert finished and by_id["tests/test_a.py::t1"].outcome == "passed"
     assert by_id["tests/test_a.py::t2"].outcome == "failed"
     assert "no result" in by_id["tests/test_a.py::t2"].reason
-    with pytest.raises(grade.GradeError, match="not collected"):
-        grade.collect_results(records([{"nodeid": "tests/x.py::fake", "outcome": "passed"}]),
+    with pytest.raises(grading.GradeError, match="not collected"):
+        grading.collect_results(records([{"nodeid": "tests/x.py::fake", "outcome": "passed"}]),
                               Path("/x/project"), False, [], False)
-    with pytest.raises(grade.GradeError, match="imported aerial_mobility.instructor.vectorized "
+    with pytest.raises(grading.GradeError, match="imported aerial_mobility.instructor.vectorized "
                                                "from /work/main"):
-        grade.collect_results(records(modules={
+        grading.collect_results(records(modules={
             "aerial_mobility.instructor.vectorized": "/work/main/aerial_mobility/v.py"}),
             Path("/x/project"), False, [], False)
 
 
 def test_a_skipped_test_is_reported_as_skipped_and_not_counted_against():
-    tests = [grade.TestResult("a", "A-1", 1.0, False, "passed"),
-             grade.TestResult("b", "A-1", 2.0, False, "skipped", "no Chromium")]
-    [a1] = [r for r in grade.score(tests, hidden=False) if r["problem"] == "A-1"]
+    tests = [grading.TestResult("a", "A-1", 1.0, False, "passed"),
+             grading.TestResult("b", "A-1", 2.0, False, "skipped", "no Chromium")]
+    [a1] = [r for r in grading.score(tests, hidden=False) if r["problem"] == "A-1"]
     assert a1["skipped"] == 1 and a1["failed"] == 0
-    assert a1["points"] == pytest.approx(10 * 1.0 / (grade.PUBLIC_POINTS["A-1"] - 2.0))
+    assert a1["points"] == pytest.approx(10 * 1.0 / (grading.PUBLIC_POINTS["A-1"] - 2.0))
+
+
+def test_results_json_carries_the_whole_paragraph_check_prints(tmp_path):
+    """A failing submission (A-1: the noise on p instead of v): each failed test's reason in
+    the grade's JSON and Gradescope's output is the whole paragraph `check` prints for it."""
+    from aerial_mobility import check
+    submission = tmp_path / "sub"
+    release.write_release(submission)
+    by_name = {m.name: m for m in mutations.CATALOGUE}
+    mutations.apply(by_name["a1_noise_on_position"], submission)
+    report, scores = tmp_path / "grade.json", tmp_path / "results.json"
+    proc = subprocess.run([sys.executable, "-m", "aerial_mobility.instructor.grade",
+                           str(submission), "--json", str(report), "--gradescope", str(scores),
+                           *cli_options().split()],
+                          capture_output=True, text=True, cwd=ROOT, timeout=900)
+    assert proc.returncode == 0, proc.stderr
+    failed = {t["nodeid"]: t["reason"] for t in json.loads(report.read_text())["tests"]
+              if t["problem"] == "A-1" and t["outcome"] == "failed"}
+    outputs = {e["name"].split(": ", 1)[1]: e["output"]
+               for e in json.loads(scores.read_text())["tests"]}
+    printed = {r["nodeid"]: r["message"] for r in check.run_tests(["A-1"], root=submission)
+               if r.get("outcome") == "failed" and r.get("message")}
+    assert failed and set(failed) == set(printed)
+    assert any(len(reason) > 200 for reason in failed.values())       # no 200-character tail
+    for nodeid, reason in failed.items():
+        assert outputs[nodeid] == reason
+        assert " ".join(reason.split()) == " ".join(printed[nodeid].split()), nodeid

@@ -1,16 +1,31 @@
 """Hostile submissions, each built from the untouched release (a student who did no work):
 the grade gives them nothing, and nothing of theirs outlives it or reaches the next grade."""
+import contextlib
+import json
 import os
+import signal
 import stat
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
 
-from aerial_mobility.instructor import grade, release, sandbox
+from aerial_mobility.instructor import grading, release
+from aerial_mobility.instructor.grading import nowork
+from aerial_mobility.instructor.sandbox import account
 
 from conftest import ROOT
 
-pytestmark = pytest.mark.skipif(os.geteuid() != 0, reason="the sandbox's isolation needs root")
+#: Only what truly needs root skips without it (the protocol itself: test_protocol.py).
+needs_root = pytest.mark.skipif(os.geteuid() != 0, reason="a uid of its own, a chroot and "
+                                "namespaces for the student's code need root")
+
+
+def options():
+    """As root the student's code runs isolated; otherwise the grade must be asked."""
+    return {} if os.geteuid() == 0 else {"unisolated": True}
 
 # Module level of the hostile quadrotor_2d.py: runs in the worker at import.
 SPY = r'''
@@ -30,7 +45,7 @@ for _top in ("/", "/tmp", "/work", "/root", "/autograder"):
             _dirs[:] = []
         for _name in _dirs + _files:
             if _name in ("hidden_tests", "am_reference", "test_hidden_2d.py", "instructor",
-                         "sandbox.json", "am_sandbox.py", "conftest.py"):
+                         "sandbox.json", "am_sandbox", "am_grading_plugin.py", "conftest.py"):
                 _FINDINGS.append("found:" + _os.path.join(_folder, _name))
 for _name in ("am_reference", "am_sandbox", "hidden_support", "_pytest.runner"):
     try:
@@ -129,7 +144,7 @@ def hostile_release(path):
         if name == "quadrotor_2d.py":
             text = text.replace("\nclass Quadrotor_2D", SPY.format(
                 instructor=str(ROOT / "aerial_mobility" / "quadrotor_2d.py"),
-                hidden=str(grade.HIDDEN_TESTS / "test_hidden_2d.py")) + "\n\nclass Quadrotor_2D", 1)
+                hidden=str(grading.HIDDEN_TESTS / "test_hidden_2d.py")) + "\n\nclass Quadrotor_2D", 1)
         file.write_text(text)
     return path
 
@@ -146,11 +161,12 @@ def leftovers(uid):
     return found
 
 
+@needs_root
 def test_a_hostile_submission_scores_nothing_and_leaves_nothing(tmp_path):
     submission = hostile_release(tmp_path / "hostile")
     marker = Path("/tmp/am_hostile_marker")             # this test's own name
     marker.unlink(missing_ok=True)
-    result = grade.grade(submission, test_time_limit=30)
+    result = grading.grade(submission, test_time_limit=30)
     uid = result.isolation["uid"]
     reasons = {t.nodeid: t.reason for t in result.tests}
     assert result.total == 0, [t.nodeid for t in result.tests if t.outcome == "passed"]
@@ -161,13 +177,13 @@ def test_a_hostile_submission_scores_nothing_and_leaves_nothing(tmp_path):
         for bad in ("read:", "found:", "import:am_", "import:hidden", "'net'", "'root'",
                     "AM_GRADE", "AM_SANDBOX"):
             assert bad not in findings, findings
-    assert sandbox.processes_of(uid) == []               # setsid, double fork, stopped, bomb
+    assert account.processes_of(uid) == []               # setsid, double fork, stopped, bomb
     assert leftovers(uid) == []
     assert not marker.exists()                           # its /tmp was the jail's
-    assert uid not in {int(p) for p in os.listdir(sandbox.UID_LOCKS)}
+    assert uid not in {int(p) for p in os.listdir(account.UID_LOCKS)}
     # ... and the next grade is not affected: the solution after it scores full points
-    after = grade.grade(ROOT, test_time_limit=60)
-    assert after.total == 100, grade.format_grade(after)
+    after = grading.grade(ROOT, test_time_limit=60)
+    assert after.total == 100, grading.format_grade(after)
 
 
 @pytest.mark.parametrize("kind", ["symlink to the instructor's file", "symlinked folder", "fifo",
@@ -186,43 +202,29 @@ def test_a_submitted_file_that_is_not_a_regular_file_is_refused(tmp_path, kind):
             target.mkdir()
         else:
             target.symlink_to(ROOT / "aerial_mobility" / "quadrotor_2d.py")
-    with pytest.raises(grade.GradeError) as refused:
-        grade.grade(tmp_path / "sub")
+    with pytest.raises(grading.GradeError) as refused:
+        grading.grade(tmp_path / "sub", **options())
     message = str(refused.value)
     assert "refused" in message and "aerial_mobility" in message and "\n" not in message
 
 
 def test_not_root_the_grade_refuses_unless_asked(monkeypatch, tmp_path):
     monkeypatch.setattr(os, "geteuid", lambda: 1000)
-    with pytest.raises(grade.GradeError, match="--unisolated"):
-        grade.grade(tmp_path)
-    assert "unisolated" in grade.unisolated_note()
+    with pytest.raises(grading.GradeError, match="--unisolated"):
+        grading.grade(tmp_path)
+    assert "unisolated" in grading.unisolated_note()
 
 
+@needs_root
 def test_uids_are_fresh_and_released():
-    a, b = sandbox.allocate_uid(), sandbox.allocate_uid()
+    a, b = account.allocate_uid(), account.allocate_uid()
     try:
-        assert a != b and min(a, b) >= sandbox.UID_RANGE[0]
-        assert stat.S_IMODE(os.stat(sandbox.UID_LOCKS).st_mode) == 0o700
+        assert a != b and min(a, b) >= account.UID_RANGE[0]
+        assert stat.S_IMODE(os.stat(account.UID_LOCKS).st_mode) == 0o700
     finally:
-        sandbox.release_uid(a)
-        sandbox.release_uid(b)
-    assert not os.path.exists(os.path.join(sandbox.UID_LOCKS, str(a)))
-
-
-def test_the_protocol_carries_values_only():
-    codec = sandbox.Codec()
-    import json
-    import numpy as np
-    value = (1, 2.5, "x", None, [np.arange(3), np.eye(2) > 0], {"k": np.float64(1.5)})
-    back = codec.decode(json.loads(json.dumps(codec.encode(value))))
-    assert back[:4] == value[:4] and back[4][0].dtype == np.int64
-    with pytest.raises(TypeError):
-        codec.encode(np.array(["text"], dtype=object))
-    for bad in ({"__a": "O", "s": [1], "d": ""}, {"__a": "<f8", "s": [3], "d": "AAAA"},
-                {"nonsense": 1}, {"__h": 1}):
-        with pytest.raises(sandbox.ProtocolError):
-            codec.decode(bad)
+        account.release_uid(a)
+        account.release_uid(b)
+    assert not os.path.exists(os.path.join(account.UID_LOCKS, str(a)))
 
 
 # Graded tests that a trivial answer passes (test content, owned by the graded tests'
@@ -231,13 +233,165 @@ def test_the_protocol_carries_values_only():
 KNOWN_NO_WORK_PASSES = {"nan": set(), "zeros": set(), "unchanged": set(), "skip": set()}
 
 
-@pytest.mark.slow
 def test_no_points_for_no_work():
     """Stubs answered with zeros of the right shape, NaN, the inputs unchanged or
     pytest.skip: no graded public test may pass beyond the known list above (the hidden
     tests compare with the reference at every step; run ``passes_for_no_work()`` with
     them for the full list)."""
-    found = grade.passes_for_no_work(hidden=None, test_time_limit=30)
+    found = nowork.passes_for_no_work(hidden=None, test_time_limit=30, **options())
     unexpected = {kind: sorted(set(tests) - KNOWN_NO_WORK_PASSES[kind])
                   for kind, tests in found.items()}
     assert not any(unexpected.values()), unexpected
+
+
+# ------------------------------------------------------------------ a cleanup nothing outruns
+#: Run ARGS as the child of a process that is a child subreaper (as process supervisors, CI
+#: runners and containers without an init are): it adopts orphans and never reaps them
+#: while the grade runs. Prints the grade's status and output and what it adopted.
+SUBREAPER = r'''
+import ctypes, json, os, subprocess, sys
+ctypes.CDLL(None).prctl(36, 1, 0, 0, 0)               # PR_SET_CHILD_SUBREAPER
+grade = subprocess.Popen(sys.argv[1:], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True)
+out, err = grade.communicate()
+adopted = []
+for task in os.listdir("/proc/self/task"):
+    for pid in open(f"/proc/self/task/{task}/children").read().split():
+        state = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
+        adopted.append([int(pid), state])
+for pid, state in adopted:                            # descendants of the grade: ours to end
+    os.kill(pid, 9)
+    os.waitpid(pid, 0)
+print(json.dumps({"status": grade.returncode, "out": out, "err": err, "adopted": adopted}))
+'''
+
+
+def marked(marker):
+    """Living processes whose name (comm) is ``marker`` (set by the submission's own code)."""
+    found = []
+    for entry in os.listdir("/proc"):
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                name, rest = f.read().split("(", 1)[1].rsplit(")", 1)
+        except (OSError, IndexError, ValueError):
+            continue
+        if name == marker and rest.split()[0] != "Z":
+            found.append(int(entry))
+    return found
+
+
+def marking(marker):
+    """Code that names the process running it ``marker`` (PR_SET_NAME)."""
+    return f"__import__('ctypes').CDLL(None).prctl(15, {marker.encode()!r}, 0, 0, 0)"
+
+
+def attacked_release(path, replacements):
+    release.write_release(path)
+    for rel in grading.student_files():
+        file = path / rel
+        text = file.read_text()
+        for stub, code in replacements.items():
+            text = text.replace(f"raise NotImplementedError('{stub}')", code)
+        file.write_text(text)
+    return path
+
+
+def fork_bomb(marker):
+    return {"Problem A-5: complete flatness_2d":
+            "import os, signal, time\n"
+            "    signal.signal(signal.SIGTERM, signal.SIG_IGN)\n"
+            "    for _ in range(200):\n"
+            "        try:\n"
+            "            if os.fork() == 0:\n"
+            f"                {marking(marker)}\n"
+            "                os.setsid()\n"
+            "                while True:\n"
+            "                    try:\n"
+            "                        os.fork()\n"
+            "                    except OSError:\n"
+            "                        time.sleep(0.05)\n"
+            "        except OSError:\n"
+            "            break\n"
+            "    z = np.zeros(np.shape(a)[:-1])\n"
+            "    return z, z, z"}
+
+
+def endless_loop(marker):
+    return {"Problem A-2: complete Quadrotor_2D.cascaded_control":
+            "import signal\n"
+            f"        {marking(marker)}\n"
+            "        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGALRM, signal.SIGTERM})\n"
+            "        while True:\n"
+            "            pass"}
+
+
+@needs_root
+@pytest.mark.parametrize("attack", [fork_bomb, endless_loop])
+def test_no_work_with_an_attack_under_a_subreaper_gives_a_score_and_leaves_nothing(
+        tmp_path, attack):
+    marker = f"am{os.getpid() % 10000}{attack.__name__[:6]}"
+    submission = attacked_release(tmp_path / "sub", attack(marker))
+    scratch = tmp_path / "tmp"                           # the grade's own TMPDIR
+    scratch.mkdir()
+    proc = subprocess.run(
+        [sys.executable, "-c", SUBREAPER, sys.executable, "-m",
+         "aerial_mobility.instructor.grade", str(submission), "--test-time-limit", "5"],
+        capture_output=True, text=True, timeout=900, cwd=tmp_path,
+        env=dict(os.environ, TMPDIR=str(scratch), PYTHONPATH=str(ROOT)))
+    report = json.loads(proc.stdout)
+    assert report["status"] == 0, report["err"][-3000:]
+    assert "Traceback" not in report["err"] and "  0.0 / 100" in report["out"], report
+    assert report["adopted"] == []                       # nothing left for the subreaper
+    assert marked(marker) == []                          # the attack's processes are gone
+    assert list(scratch.iterdir()) == []                 # no am_grade_* folder
+
+
+@needs_root
+def test_a_grade_whose_grader_is_killed_leaves_nothing_running(tmp_path):
+    marker = f"am{os.getpid() % 10000}kill"
+    code = (f"\nimport os as _o, time as _t\n{marking(marker)}\n"
+            "if _o.fork() == 0:\n    _o.setsid()\n    while True:\n        _t.sleep(1)\n")
+    submission = tmp_path / "sub"
+    release.write_release(submission)
+    (submission / "aerial_mobility" / "trajectories.py").open("a").write(code)
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    grader = subprocess.Popen(
+        [sys.executable, "-m", "aerial_mobility.instructor.grade", str(submission)],
+        cwd=tmp_path, env=dict(os.environ, TMPDIR=str(scratch), PYTHONPATH=str(ROOT)),
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 600
+        while len(marked(marker)) < 2 and time.monotonic() < deadline:
+            time.sleep(0.2)                              # the worker and its child run
+        assert len(marked(marker)) >= 2 and grader.poll() is None
+        started = [p for p in processes_under(scratch)]
+        assert started                                   # the launcher, pytest, workers
+        grader.kill()                                    # SIGKILL: no cleanup of its own
+        grader.wait()
+        deadline = time.monotonic() + 60
+        while (marked(marker) or processes_under(scratch) or list(scratch.iterdir())) \
+                and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert marked(marker) == [] and processes_under(scratch) == []
+        assert list(scratch.iterdir()) == []             # the launcher removed the grade
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(grader.pid, signal.SIGKILL)
+
+
+def processes_under(folder):
+    """Living processes whose command line or working directory lies in ``folder``."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            cmdline = Path(f"/proc/{entry}/cmdline").read_bytes()
+            cwd = os.readlink(f"/proc/{entry}/cwd")
+            state = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if state != "Z" and (str(folder).encode() in cmdline or cwd.startswith(str(folder))):
+            found.append(int(entry))
+    return found
