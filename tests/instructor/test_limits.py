@@ -297,3 +297,34 @@ def test_a_watchdog_inside_another_hands_the_ticks_back():
             while True:
                 pass
     assert signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)
+
+
+def test_the_v2_layout_on_a_delegated_tree(tmp_path):
+    """cgroup v2 (not on this machine: a tree of plain files stands for it): the grade's
+    group counts the CPU, its student/ child bounds memory and processes, test/ holds the
+    test process; each process enters through cgroup.procs."""
+    (tmp_path / "cgroup.controllers").write_text("cpuset cpu io memory pids\n")
+    (tmp_path / "cgroup.subtree_control").write_text("cpu memory pids\n")
+    bounds = limits.Bounds(memory=3 << 30, pids=40, mounts=[(str(tmp_path), "cgroup2", set())],
+                           own={"": "/"})
+    assert bounds.kind == "cgroup v2" and bounds.grouped, bounds.why
+    grade = tmp_path / bounds.name
+    assert (grade / "cgroup.subtree_control").read_text() == "+cpu +memory +pids"
+    assert (grade / "student" / "memory.max").read_text() == str(3 << 30)
+    assert (grade / "student" / "pids.max").read_text() == "40"
+    assert bounds.procs_files() == [str(grade / "student" / "cgroup.procs")]
+    assert bounds.grade_procs_files() == [str(grade / "test" / "cgroup.procs")]
+    assert bounds.cpu_file() == str(grade / "cpu.stat")
+    bounds.enter(4321).enter(1234, student=False)
+    assert (grade / "student" / "cgroup.procs").read_text() == "4321"
+    assert (grade / "test" / "cgroup.procs").read_text() == "1234"
+    (grade / "cpu.stat").write_text("usage_usec 2000000\n")
+    assert limits.CpuClock(bounds.config()).seconds() == 2.0    # the test process is in it
+
+
+def test_v2_is_not_taken_where_it_has_no_memory_controller(tmp_path):
+    (tmp_path / "cgroup.controllers").write_text("")         # a hybrid system's cgroup2
+    (tmp_path / "cgroup.subtree_control").write_text("")
+    bounds = limits.Bounds(mounts=[(str(tmp_path), "cgroup2", set())], own={"": "/"})
+    assert bounds.kind == "rlimits"
+    assert sorted(os.listdir(tmp_path)) == ["cgroup.controllers", "cgroup.subtree_control"]

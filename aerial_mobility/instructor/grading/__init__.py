@@ -15,7 +15,7 @@ from pathlib import Path
 
 from .. import release
 from ..points import POINTS, PUBLIC_POINTS
-from ..sandbox import account
+from ..sandbox import account, limits
 from ..sandbox.config import DEFAULT_TIME_LIMIT
 from .intake import ROOT, find_submitted, read_submitted, student_files
 from .options import GradeError, GradeOptions
@@ -65,19 +65,23 @@ def grade_with(submission, options):
                          "grade as root, or pass --unisolated to let it run as the grader's "
                          "own user")
     top = Path(tempfile.mkdtemp(prefix="am_grade_"))
-    uid = None
+    uid = bounds = None
     try:
         project, jail, notes = build_copy(top, submission, hidden)
         if isolated:
             uid = account.allocate_uid()
             give_jail_to(jail, uid)
+            bounds = limits.Bounds()           # the grade as a whole (or the fallback)
+            if not bounds.grouped:
+                notes.append(bounds.describe())
         else:
             notes.insert(0, unisolated_note())
-        config = worker_config(project, top, jail, uid, options.time_limit)
+        config = worker_config(project, top, jail, uid, options.time_limit, bounds)
         (top / "trusted" / "sandbox.json").write_text(config.to_json())
         records, tail, timed_out = run_graded(project, top, hidden is not None,
                                               options.time_limit, options.test_time_limit,
-                                              account.lock_path(uid) if isolated else None)
+                                              account.lock_path(uid) if isolated else None,
+                                              bounds)
         tests, finished = collect_results(records, project, hidden is not None, tail, timed_out)
         for r in records:
             notes += [n for n in r.get("sandbox_notes", []) if isinstance(n, str)]
@@ -85,9 +89,15 @@ def grade_with(submission, options):
             notes.append("the test process ended before its end (a crash?): tests without "
                          "a result count as failed")
         if timed_out:
-            notes.append(f"the grade stopped at its time limit of {options.time_limit:g} s")
+            counted = " of CPU time" if bounds is not None and bounds.cpu_file() else ""
+            notes.append(f"the grade stopped at its time limit of {options.time_limit:g} s"
+                         f"{counted}")
+        isolation = {"uid": uid, "isolated": isolated}
+        if bounds is not None:
+            isolation.update(bounds=bounds.kind, cpu_seconds=bounds.cpu_seconds(),
+                             memory_peak=bounds.memory_peak())
         return Grade(tests, score(tests, hidden is not None), hidden is not None, notes,
-                     {"uid": uid, "isolated": isolated})
+                     isolation)
     finally:
         if uid is not None:
             try:
@@ -98,6 +108,8 @@ def grade_with(submission, options):
                     from None
             finally:
                 account.release_uid(uid)
+                if bounds is not None:
+                    bounds.close()
         if options.keep:                              # debugging the grader: keep its files
             print(f"grade: kept {top}", file=sys.stderr)
         else:

@@ -10,11 +10,13 @@ Standard library, pytest and the sandbox package only.
 """
 import os
 import re
+import signal
 import sys
 
 import pytest
 
 import am_sandbox
+from am_sandbox import limits, proxies
 
 NAME = "am_grading_plugin"   # its name as a plugin (conftest asks for it by this name)
 GRADED = re.compile(r"[AB]\d")  # the problem markers (A1 ... B3) of graded tests
@@ -45,6 +47,24 @@ def pytest_runtest_teardown(item):
         with open(os.environ["AM_SANDBOX_STATS"], "a") as f:
             print(f"{item.nodeid}: {dict(am_sandbox.STATS)}", file=f)
         am_sandbox.STATS.clear()
+
+
+@pytest.hookimpl(hookwrapper=True, trylast=True)
+def pytest_runtest_call(item):
+    """A graded test's time limit counts CPU seconds (the test process's and the student's
+    processes', :func:`am_sandbox.proxies.cpu_clock`), so a busy machine costs no points.
+    Innermost wrapper: conftest's has armed its alarm for the limit; a watchdog takes the
+    alarm over and calls conftest's handler (which ends the test) once the limit's CPU
+    seconds are used, or once the test is stuck (``limits.STUCK_FACTOR`` times the limit
+    of wall clock)."""
+    left, _ = signal.getitimer(signal.ITIMER_REAL)
+    alarm = signal.getsignal(signal.SIGALRM)
+    if left <= 0 or not callable(alarm):
+        yield
+        return
+    with limits.watchdog(proxies.cpu_clock(), left, lambda what: alarm(signal.SIGALRM, None),
+                         restore=False):
+        yield
 
 
 @pytest.hookimpl(hookwrapper=True, trylast=True)

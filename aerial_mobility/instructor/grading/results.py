@@ -46,13 +46,14 @@ class Grade:
         return round(sum(r["points"] for r in self.rows), 2)
 
 
-def read_channel(fd, deadline):
-    """Every line the graded pytest writes on the pipe, until EOF or the deadline."""
+def read_channel(fd, deadline, stop=None):
+    """Every line the graded pytest writes on the pipe, until EOF, the deadline or (looked
+    at each second) ``stop()``."""
     data, timed_out = b"", False
     with os.fdopen(fd, "rb", buffering=0) as pipe:
         while True:
             left = deadline - time.monotonic()
-            if left <= 0:
+            if left <= 0 or (stop is not None and stop()):
                 timed_out = True
                 break
             ready, _, _ = select.select([pipe], [], [], min(left, 1.0))

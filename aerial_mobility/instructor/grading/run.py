@@ -18,6 +18,7 @@ import sys
 import time
 
 from ..points import POINTS
+from ..sandbox import limits
 from ..sandbox.config import CONFIG_ENV
 from .results import CHANNEL_ENV, LIMIT_ENV, parse_records, read_channel
 from .staging import PLUGIN_NAME
@@ -73,12 +74,15 @@ os._exit(os.waitstatus_to_exitcode(status) & 0xFF)
 _PRCTL = ctypes.CDLL(None, use_errno=True).prctl
 
 
-def _tied_to(parent):
-    """Before the exec: SIGTERM when ``parent`` (the grader) dies; end if it is gone."""
+def _tied_to(parent, bounds=None):
+    """Before the exec: SIGTERM when ``parent`` (the grader) dies; end if it is gone; in the
+    grade's CPU groups (``bounds``: its CPU counted with the student's)."""
     def tie():
         _PRCTL(1, signal.SIGTERM, 0, 0, 0)              # PR_SET_PDEATHSIG
         if os.getppid() != parent:
             os._exit(1)
+        if bounds is not None:
+            bounds.enter(os.getpid(), student=False)
     return tie
 
 
@@ -104,10 +108,13 @@ def _forwarding_signals(proc_holder):
             signal.signal(sig, old)
 
 
-def run_graded(project, top, hidden, time_limit, test_time_limit=None, lock=None):
+def run_graded(project, top, hidden, time_limit, test_time_limit=None, lock=None,
+               bounds=None):
     """Run the graded pytest (the trusted test process); returns (records, log tail,
     timed out). The student's code runs in the workers that process starts. ``lock``: the
-    grade's uid lock (removed by the launcher if the grader dies)."""
+    grade's uid lock (removed by the launcher if the grader dies). With ``bounds``' CPU
+    count, ``time_limit`` counts the grade's CPU seconds (the wall clock stops it only
+    at ``limits.STUCK_FACTOR`` times as many seconds: a busy machine costs no points)."""
     selection = " or ".join(marker(p) for p in POINTS)
     paths = ["tests"] + (["tests/hidden"] if hidden else [])
     read_fd, write_fd = os.pipe()
@@ -132,12 +139,18 @@ def run_graded(project, top, hidden, time_limit, test_time_limit=None, lock=None
                  "--rootdir", str(project), *paths],
                 cwd=project, env=env, stdin=subprocess.DEVNULL, stdout=log,
                 stderr=subprocess.STDOUT, pass_fds=(write_fd,), start_new_session=True,
-                preexec_fn=_tied_to(os.getpid()))
+                preexec_fn=_tied_to(os.getpid(), bounds))
         finally:
             os.close(write_fd)
         holder["proc"] = proc
         try:
-            lines, timed_out = read_channel(read_fd, time.monotonic() + time_limit)
+            cpu = bounds.cpu_file() if bounds is not None else None
+            if cpu:
+                lines, timed_out = read_channel(
+                    read_fd, time.monotonic() + limits.STUCK_FACTOR * time_limit,
+                    stop=lambda: (limits.read_cpu(cpu) or 0.0) > time_limit)
+            else:
+                lines, timed_out = read_channel(read_fd, time.monotonic() + time_limit)
         finally:
             with contextlib.suppress(ProcessLookupError, PermissionError):
                 os.killpg(proc.pid, signal.SIGKILL)        # and whatever it left running

@@ -83,15 +83,17 @@ def give_jail_to(jail, uid):
     (jail / "tmp").chmod(0o700)
 
 
-def worker_config(project, top, jail, uid, time_limit):
-    """The worker's settings (read by the test process, which starts the workers)."""
+def worker_config(project, top, jail, uid, time_limit, bounds=None):
+    """The worker's settings (read by the test process, which starts the workers);
+    ``bounds``: the grade's :class:`..sandbox.limits.Bounds` (and the rlimits with them)."""
     student = {Path(rel).name for rel in student_files()}
     preload = sorted(p.stem for p in (project / "aerial_mobility").glob("*.py")
                      if p.name not in student and p.name != "__init__.py")
     isolated = uid is not None
     return WorkerConfig(
         jail=str(jail), uid=uid if isolated else os.getuid(),
-        gid=uid if isolated else os.getgid(), isolated=isolated, limits=rlimits(time_limit),
+        gid=uid if isolated else os.getgid(), isolated=isolated,
+        limits={**rlimits(time_limit), **(bounds.rlimits() if bounds else {})},
         preload=tuple(preload), home=str(jail / "tmp"), log=str(top / "trusted" / "worker.log"),
         code=str(top / "trusted" / "pin" / SANDBOX_NAME), project=str(project),
-        reply_limit=time_limit)
+        reply_limit=time_limit, bounds=bounds.config() if bounds else {})

@@ -46,6 +46,8 @@ class WorkerConfig:
     code: str                      # the folder of this package (the worker loads it from there)
     project: str                   # the graded copy (the test process's project)
     reply_limit: float = DEFAULT_REPLY_LIMIT    # seconds for one answer of the worker
+    bounds: dict = dataclasses.field(default_factory=dict)   # the grade's groups, as
+                                   # :meth:`.limits.Bounds.config` (empty: none)
 
     def to_json(self):
         return json.dumps(dataclasses.asdict(self))

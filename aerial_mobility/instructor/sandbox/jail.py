@@ -11,6 +11,8 @@ import select
 import signal
 import sys
 
+from . import limits
+
 #: Preloaded where the Python installation cannot be mounted into the jail.
 EXTRA_PRELOAD = ("control", "scipy.integrate", "scipy.optimize", "scipy.signal")
 PR_SET_PDEATHSIG = 1
@@ -91,6 +93,14 @@ def own_pid_namespace(keep_fd):
     return 1
 
 
+def enter_groups(config):
+    """As root, first of all: the worker (and so all it starts) in the grade's control
+    groups (:mod:`.limits`: memory, processes and CPU of the student's code together)."""
+    for path in config.bounds.get("procs", ()):
+        with open(path, "w") as f:
+            f.write(str(os.getpid()))
+
+
 def isolate(config):
     """As root: no network, the jail as ``/``, the limits, then the grade's own uid."""
     libc = _libc()
@@ -130,6 +140,11 @@ def isolate(config):
                               MS_BIND | MS_REMOUNT | MS_RDONLY | MS_NOSUID | MS_NODEV, None),
                    f"read-only {source}")
         mounted = True
+        try:                                 # /tmp: the only place it can write, bounded
+            limits.mount_tmpfs(os.path.join(jail, "tmp"), uid, gid)
+        except OSError as exc:
+            notes.append(f"no private tmpfs for /tmp ({exc.strerror}): the student's code "
+                         "could write to the host's disk (64 MiB per file)")
     else:
         notes.append("no mount namespace: only the preloaded libraries can be imported")
         for name in EXTRA_PRELOAD:

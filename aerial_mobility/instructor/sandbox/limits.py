@@ -191,9 +191,17 @@ class Bounds:
             except OSError:
                 pass
         _sweep(parent)
-        path = os.path.join(parent, self.name)
+        grade = os.path.join(parent, self.name)      # the grade: student/ and test/ in it
+        os.mkdir(grade, 0o700)
+        self.dirs = {"cpuacct": grade}
+        wanted |= {"cpu"} & set(_read(control).split())
+        _write(os.path.join(grade, "cgroup.subtree_control"),
+               " ".join(f"+{c}" for c in sorted(wanted)))
+        path = os.path.join(grade, "student")
         os.mkdir(path, 0o700)
-        self.dirs = {"memory": path, "pids": path, "cpuacct": path, "cpu": path}
+        self.dirs.update(memory=path, pids=path)
+        os.mkdir(os.path.join(grade, "test"), 0o700)
+        self.dirs["test"] = os.path.join(grade, "test")
         _write(os.path.join(path, "memory.max"), str(self.memory))
         if os.path.exists(os.path.join(path, "memory.swap.max")):
             _write(os.path.join(path, "memory.swap.max"), "0")
@@ -208,8 +216,18 @@ class Bounds:
         return self.kind != "rlimits"
 
     def procs_files(self):
-        """The files a process writes its pid to, to enter the groups (one per hierarchy)."""
-        return sorted({os.path.join(d, "cgroup.procs") for d in self.dirs.values()})
+        """The files the student's process (the worker) writes its pid to, to enter the
+        groups: bounded memory and processes, its CPU counted with the grade's."""
+        keys = ("memory", "pids") + (("cpuacct", "cpu") if self.kind == "cgroup v1" else ())
+        return sorted({os.path.join(self.dirs[k], "cgroup.procs") for k in keys
+                       if k in self.dirs})
+
+    def grade_procs_files(self):
+        """The files the grade's trusted test process writes its pid to: its CPU counted
+        (and shared fairly) with the student's, its memory not bounded with theirs."""
+        keys = ("test",) if self.kind == "cgroup v2" else ("cpuacct", "cpu")
+        return sorted({os.path.join(self.dirs[k], "cgroup.procs") for k in keys
+                       if k in self.dirs})
 
     def cpu_file(self):
         """The file that counts the groups' CPU time (or None)."""
@@ -219,9 +237,10 @@ class Bounds:
             return os.path.join(self.dirs["cpuacct"], "cpu.stat")
         return None
 
-    def enter(self, pid):
-        """Put process ``pid`` (and so every process it starts from now on) in the groups."""
-        for path in self.procs_files():
+    def enter(self, pid, student=True):
+        """Put process ``pid`` (and so every process it starts from now on) in the student's
+        groups, or (``student=False``) in the grade's that only count and share the CPU."""
+        for path in self.procs_files() if student else self.grade_procs_files():
             _write(path, str(int(pid)))
         return self
 
@@ -233,7 +252,8 @@ class Bounds:
 
     def config(self):
         """What the test process and the worker need to know (plain JSON data)."""
-        return {"kind": self.kind, "procs": self.procs_files(), "cpu": self.cpu_file()}
+        return {"kind": self.kind, "procs": self.procs_files(), "cpu": self.cpu_file(),
+                "test_procs": self.grade_procs_files()}
 
     def cpu_seconds(self):
         """CPU seconds used by the groups' processes so far (None without a CPU count)."""
@@ -252,9 +272,9 @@ class Bounds:
         return None
 
     def processes(self):
-        """The pids in the groups now."""
+        """The pids in the groups now (the student's and the grade's)."""
         found = set()
-        for path in self.procs_files():
+        for path in {os.path.join(d, "cgroup.procs") for d in self.dirs.values()}:
             try:
                 found.update(int(p) for p in _read(path).split())
             except (OSError, ValueError):
@@ -264,21 +284,21 @@ class Bounds:
     def kill(self):
         """SIGKILL every process in the groups (each checked to be in them through a pidfd,
         so that a pid reused meanwhile is never signalled)."""
-        kill_file = os.path.join(self.dirs.get("memory", ""), "cgroup.kill")
+        kill_file = os.path.join(self.dirs.get("cpuacct", ""), "cgroup.kill")
         if self.kind == "cgroup v2" and os.path.exists(kill_file):
             try:
                 _write(kill_file, "1")
                 return
             except OSError:
                 pass
-        marker = "/" + self.name
+        marker = "/" + self.name + "/"
         for pid in self.processes():
             try:
                 fd = os.pidfd_open(pid)
             except OSError:
                 continue
             try:
-                if any(line.endswith(marker) for line in
+                if any(marker in line + "/" for line in
                        _read(f"/proc/{pid}/cgroup").splitlines()):
                     signal.pidfd_send_signal(fd, signal.SIGKILL)
             except OSError:
@@ -298,7 +318,7 @@ class Bounds:
         return not self.dirs
 
     def _remove(self):
-        for controller, path in list(self.dirs.items()):
+        for controller, path in reversed(list(self.dirs.items())):     # inner groups first
             try:
                 os.rmdir(path)
             except FileNotFoundError:
@@ -335,10 +355,11 @@ def _sweep(parent):
     for entry in entries:
         match = pattern.match(entry)
         if match and not os.path.exists(f"/proc/{match.group(1)}"):
-            try:
-                os.rmdir(os.path.join(parent, entry))
-            except OSError:
-                pass
+            for path in ("student", "test", ""):       # v2: the inner groups first
+                try:
+                    os.rmdir(os.path.join(parent, entry, path))
+                except OSError:
+                    pass
 
 
 def read_cpu(path):
@@ -380,6 +401,7 @@ class CpuClock:
 
     def __init__(self, config, worker_pid=lambda: None):
         self.path = (config or {}).get("cpu")
+        self.own = not (config or {}).get("test_procs")  # else this process is in the count
         self.worker_pid = worker_pid
         self.last = {}                           # pid -> its last CPU seen (fallback)
         self.spent = 0.0                         # CPU of workers gone (fallback)
@@ -388,7 +410,7 @@ class CpuClock:
         own = time.process_time()
         grouped = read_cpu(self.path)
         if grouped is not None:
-            return own + grouped
+            return grouped + (own if self.own else 0.0)
         pid = self.worker_pid()
         if pid is not None:
             value = process_cpu(pid)

@@ -522,6 +522,8 @@ def main(config_text, fd, parent):
     """The worker: set up, isolate, import the student's package, serve the test process
     (``parent``: its pid, the worker ends if it is gone)."""
     config = WorkerConfig.from_json(config_text)
+    if config.isolated:
+        jail.enter_groups(config)              # before anything: the grade's bounds
     jail.die_with_parent(parent)               # the worker dies with its test process
     sock = socket.socket(fileno=fd)
     channel = Channel(sock)
