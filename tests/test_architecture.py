@@ -24,7 +24,7 @@ LAYERS = {
     "instructor.make_public_data": 3,
     "instructor.sandbox.protocol": 0, "instructor.sandbox.config": 0,
     "instructor.sandbox.jail": 0, "instructor.sandbox.account": 0,
-    "instructor.sandbox.limits": 0,
+    "instructor.sandbox.limits": 0, "instructor.sandbox.imports": 1,
     "instructor.sandbox.worker": 1, "instructor.sandbox.client": 1,
     "instructor.sandbox.proxies": 2, "instructor.sandbox": 3,
     "instructor.grading.plugin": 0,      # loaded by file name in the test process

@@ -185,8 +185,8 @@ import ctypes, errno, json, os
 libc = ctypes.CDLL(None, use_errno=True)
 assert libc.unshare(0x00020000) == 0                   # CLONE_NEWNS
 assert libc.mount(None, b"/", None, 16384 | (1 << 18), None) == 0   # MS_REC | MS_PRIVATE
-from aerial_mobility.instructor.sandbox import limits
-limits.mount_tmpfs(TARGET, 12345, 12345, disk=4 << 20)
+from aerial_mobility.instructor.sandbox import jail, limits
+jail.mount_tmpfs(TARGET, limits.tmpfs_options(12345, 12345, disk=4 << 20))
 info = os.stat(TARGET)
 written, error = 0, None
 try:

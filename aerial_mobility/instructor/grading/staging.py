@@ -96,4 +96,4 @@ def worker_config(project, top, jail, uid, time_limit, bounds=None):
         limits={**rlimits(time_limit), **(bounds.rlimits() if bounds else {})},
         preload=tuple(preload), home=str(jail / "tmp"), log=str(top / "trusted" / "worker.log"),
         code=str(top / "trusted" / "pin" / SANDBOX_NAME), project=str(project),
-        reply_limit=time_limit, bounds=bounds.config() if bounds else {})
+        reply_limit=time_limit, bounds=bounds.config(uid, uid) if bounds else {})

@@ -11,8 +11,6 @@ import select
 import signal
 import sys
 
-from . import limits
-
 #: Preloaded where the Python installation cannot be mounted into the jail.
 EXTRA_PRELOAD = ("control", "scipy.integrate", "scipy.optimize", "scipy.signal")
 PR_SET_PDEATHSIG = 1
@@ -20,6 +18,7 @@ CLONE_NEWNS, CLONE_NEWNET, CLONE_NEWIPC, CLONE_NEWPID = (0x00020000, 0x40000000,
                                                          0x08000000, 0x20000000)
 MS_RDONLY, MS_NOSUID, MS_NODEV, MS_REMOUNT, MS_BIND, MS_REC, MS_PRIVATE = (
     1, 2, 4, 32, 4096, 16384, 1 << 18)
+MS_NOEXEC = 8
 
 
 def _libc():
@@ -93,6 +92,14 @@ def own_pid_namespace(keep_fd):
     return 1
 
 
+def mount_tmpfs(target, options):
+    """As root, in a mount namespace of the worker's own: a tmpfs on ``target`` with
+    ``options`` (:func:`.limits.tmpfs_options`: its size, its owner); it goes when the last
+    process of the namespace does."""
+    _check(_libc().mount(b"tmpfs", os.fsencode(target), b"tmpfs",
+                         MS_NOSUID | MS_NODEV | MS_NOEXEC, options.encode()), "mount tmpfs")
+
+
 def enter_groups(config):
     """As root, first of all: the worker (and so all it starts) in the grade's control
     groups (:mod:`.limits`: memory, processes and CPU of the student's code together)."""
@@ -141,10 +148,10 @@ def isolate(config):
                    f"read-only {source}")
         mounted = True
         try:                                 # /tmp: the only place it can write, bounded
-            limits.mount_tmpfs(os.path.join(jail, "tmp"), uid, gid)
-        except OSError as exc:
-            notes.append(f"no private tmpfs for /tmp ({exc.strerror}): the student's code "
-                         "could write to the host's disk (64 MiB per file)")
+            mount_tmpfs(os.path.join(jail, "tmp"), config.bounds["tmpfs"])
+        except (OSError, KeyError) as exc:
+            notes.append(f"no private tmpfs for /tmp ({getattr(exc, 'strerror', exc)}): the "
+                         "student's code could write to the host's disk (64 MiB per file)")
     else:
         notes.append("no mount namespace: only the preloaded libraries can be imported")
         for name in EXTRA_PRELOAD:

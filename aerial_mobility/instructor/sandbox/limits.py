@@ -25,8 +25,9 @@ is its own, so ``RLIMIT_NPROC`` counts exactly its processes) of
 worker's own and its reaped children's (``/proc/PID/stat``). :meth:`Bounds.describe` names
 what holds, for the grade's notes.
 
-Disk: the jail's ``/tmp`` is a private tmpfs of :data:`DISK` bytes (:func:`tmpfs_options`),
-the only place the student's code can write.
+Disk: the jail's ``/tmp`` is a private tmpfs of :data:`DISK` bytes (:func:`tmpfs_options`,
+mounted by ``jail.mount_tmpfs`` in the worker's mount namespace), the only place the
+student's code can write.
 
 Standard library only: the worker (as root, before it drops to the grade's uid) reads the
 files named by :meth:`Bounds.config` to enter the groups; it never imports this module.
@@ -35,7 +36,6 @@ files named by :meth:`Bounds.config` to enter the groups; it never imports this 
 >>> bounds.enter(pid); bounds.cpu_seconds(); bounds.close()
 """
 import contextlib
-import ctypes
 import os
 import re
 import secrets
@@ -101,17 +101,6 @@ def _own_groups():
 def tmpfs_options(uid, gid, disk=DISK, inodes=DISK_INODES):
     """The mount options of the jail's ``/tmp``: ``disk`` bytes, private to ``uid``."""
     return f"size={int(disk)},nr_inodes={int(inodes)},mode=0700,uid={int(uid)},gid={int(gid)}"
-
-
-def mount_tmpfs(target, uid, gid, disk=DISK, inodes=DISK_INODES):
-    """Mount the size-limited tmpfs on ``target`` (as root, in a mount namespace of its
-    own: it goes when the last process of that namespace does)."""
-    libc = ctypes.CDLL(None, use_errno=True)
-    flags = 2 | 4 | 8                                  # MS_NOSUID | MS_NODEV | MS_NOEXEC
-    options = tmpfs_options(uid, gid, disk, inodes).encode()
-    if libc.mount(b"tmpfs", os.fsencode(target), b"tmpfs", flags, options) != 0:
-        errno = ctypes.get_errno()
-        raise OSError(errno, f"mount tmpfs: {os.strerror(errno)}", str(target))
 
 
 class Bounds:
@@ -250,10 +239,14 @@ class Bounds:
             return {"RLIMIT_AS": self.memory, "RLIMIT_NPROC": self.pids}
         return {"RLIMIT_AS": FALLBACK_MEMORY, "RLIMIT_NPROC": FALLBACK_PIDS}
 
-    def config(self):
-        """What the test process and the worker need to know (plain JSON data)."""
-        return {"kind": self.kind, "procs": self.procs_files(), "cpu": self.cpu_file(),
-                "test_procs": self.grade_procs_files()}
+    def config(self, uid=None, gid=None):
+        """What the test process and the worker need to know (plain JSON data): the groups'
+        files, and the options of the tmpfs of the student ``uid`` (``jail.mount_tmpfs``)."""
+        found = {"kind": self.kind, "procs": self.procs_files(), "cpu": self.cpu_file(),
+                 "test_procs": self.grade_procs_files()}
+        if uid is not None:
+            found["tmpfs"] = tmpfs_options(uid, uid if gid is None else gid, self.disk)
+        return found
 
     def cpu_seconds(self):
         """CPU seconds used by the groups' processes so far (None without a CPU count)."""

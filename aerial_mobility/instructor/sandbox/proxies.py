@@ -11,7 +11,6 @@ calls back for those (:meth:`ProxyMeta.__call__`).
 import dataclasses
 import importlib.abc
 import importlib.machinery
-import json
 import os
 import sys
 import time
@@ -19,9 +18,8 @@ import types
 
 import numpy as np
 
-from . import limits
+from . import imports, limits
 from .client import _STATE, STATS, Client, active, client, config, shutdown
-from .config import CONFIG_ENV
 from .protocol import STUDENT_MODULES, Batch, Key, Op, ProtocolError, StudentError, Tag, \
     WorkerError, _BIT_GENERATORS, _encode_state
 
@@ -498,19 +496,6 @@ def record_class(path, names):
     return _RECORDS[key]
 
 
-# ---------------------------------------------------------------- imports on first use
-IMPORT_CPU = 10.0       # seconds of CPU the import of one student module may take
-IMPORT_WALL = 60.0      # ... and of wall clock where it is stuck (asleep, blocked)
-
-
-class ImportTimeLimit(BaseException):
-    """The import of a student module ran past :data:`IMPORT_CPU` (or :data:`IMPORT_WALL`)."""
-
-
-def _import_limit(what):
-    raise ImportTimeLimit(what)
-
-
 def cpu_clock():
     """The grade's CPU clock in this process (:class:`.limits.CpuClock`): the time limits
     count CPU seconds, the test process's and the student's processes'."""
@@ -522,102 +507,19 @@ def cpu_clock():
     return _STATE["clock"]
 
 
-def _failures_file():
-    """The grade's record of student modules that do not import (shared with the test
-    processes of the command-line tests: each failure waited for once per grade)."""
-    return os.path.join(os.path.dirname(os.path.abspath(os.environ[CONFIG_ENV])),
-                        "import_failures.json")
-
-
-def _import_failure(name):
-    try:
-        with open(_failures_file()) as f:
-            found = json.load(f).get(name)
-    except (OSError, ValueError, AttributeError):
-        return None
-    return found if isinstance(found, str) else None
-
-
-def _record_failure(name, message):
-    path = _failures_file()
-    try:
-        with open(path) as f:
-            known = json.load(f)
-    except (OSError, ValueError):
-        known = {}
-    known[name] = message
-    with open(path + f".{os.getpid()}", "w") as f:
-        json.dump(known, f)
-    os.replace(path + f".{os.getpid()}", path)
-
-
 def _module_handle(module, c):
-    """The handle of a proxy module in the current worker (imported again after a restart).
-    The import is made on the module's first use, within :data:`IMPORT_CPU` seconds of
-    CPU; a failure (a syntax error, an exception, an endless loop at import, the worker's
-    end) is kept, and every later use raises it at once as a :class:`StudentError`."""
+    """The handle of a proxy module in the current worker (imported again after a restart;
+    on first use, in a bounded time: :func:`.imports.load`)."""
     if module.__dict__.get("_am_owner") is not c:
-        name = module.__name__
-        failure = _import_failure(name)
-        if failure is None:
-            try:
-                with limits.watchdog(cpu_clock(), IMPORT_CPU, _import_limit, wall=IMPORT_WALL):
-                    remote = c.request(Op.IMPORT, name=name)
-            except ImportTimeLimit as exc:
-                what = f"{IMPORT_CPU:g} s of CPU time" if str(exc) == "cpu" \
-                    else f"{IMPORT_WALL:g} s"
-                failure = f"importing {name} did not end within {what} (an endless loop?)"
-            except Exception as exc:                 # SyntaxError, ..., the worker's end
-                what = str(exc) if isinstance(exc, StudentError) else \
-                    f"{type(exc).__name__}: {exc}"
-                failure = f"{name} could not be imported: {what}"
-            else:
-                module.__dict__.update(_am_owner=c,
-                                       _am_hid=object.__getattribute__(remote, "_am_hid"))
-                return module.__dict__["_am_hid"]
-            _record_failure(name, failure)
-        raise StudentError(failure)
+        remote = imports.load(c, module.__name__, cpu_clock())
+        module.__dict__.update(_am_owner=c, _am_hid=object.__getattribute__(remote, "_am_hid"))
     return module.__dict__["_am_hid"]
-
-
-class Unusable:
-    """A name of a student module that cannot be had (the module does not import, or does
-    not define it). ``from aerial_mobility.quadrotor import Quadrotor`` still works, and so
-    do its attributes (``Quadrotor.DEFAULT_Q``: another Unusable); the first real use (a
-    call, a subclass, an iteration, arithmetic, an array, an isinstance) raises why, so only
-    the code that uses that file fails."""
-
-    def __init__(self, module, name, kind, message):
-        object.__setattr__(self, "_am_why", (module, name, kind, message))
-
-    def _am_fail(self, *args, **kwargs):
-        raise self._am_why[2](self._am_why[3])
-
-    def __getattr__(self, name):
-        if name.startswith("_"):
-            raise AttributeError(name)
-        module, owner, kind, message = self._am_why
-        return Unusable(module, f"{owner}.{name}", kind, message)
-
-    def __bool__(self):                # truth tests probe, they do not use (no __len__)
-        return True
-
-    def __repr__(self):
-        return f"<student name {self._am_why[0]}.{self._am_why[1]}: {self._am_why[3][:80]}>"
-
-
-for _name in ("call", "mro_entries", "instancecheck", "subclasscheck", "iter", "len",
-              "getitem", "setitem", "contains", "setattr", "float", "int", "index", "complex",
-              "array", "enter", "neg", "pos", "abs", "add", "radd", "sub", "rsub", "mul",
-              "rmul", "matmul", "rmatmul", "truediv", "rtruediv", "pow", "rpow", "lt", "le",
-              "gt", "ge"):
-    setattr(Unusable, f"__{_name}__", Unusable._am_fail)
 
 
 class ProxyModule(types.ModuleType):
     """A student module: every attribute comes from the worker. The module is imported in
     the worker on the first use of one of its names, not by the import statement; a name
-    that cannot be had is an :class:`Unusable` that fails where it is used."""
+    that cannot be had is an :class:`.imports.Unusable` that fails where it is used."""
     __am_batch__ = staticmethod(_am_batch)
 
     def __getattr__(self, name):
@@ -629,7 +531,7 @@ class ProxyModule(types.ModuleType):
         except (StudentError, AttributeError) as exc:
             if name.startswith("_"):
                 raise AttributeError(name) from None
-            return Unusable(self.__name__, name, type(exc), str(exc))
+            return imports.Unusable(self.__name__, name, type(exc), str(exc))
 
 
 class _Loader(importlib.abc.Loader):
