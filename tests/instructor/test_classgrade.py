@@ -149,11 +149,11 @@ def test_every_bad_submission_is_one_row_with_its_status(graded):
     assert graded["order"] == [str(i) for i in range(1001, 1010)]        # stable: by id
     status = {i: r["status"] for i, r in rows.items()}
     assert status == {"1001": "graded", "1002": "graded", "1003": "does not import",
-                      "1004": "timed out", "1005": "does not import", "1006": "graded",
+                      "1004": "graded", "1005": "graded", "1006": "graded",
                       "1007": "missing files", "1008": "missing files",
                       "1009": "missing files"}, status
     total = {i: float(r["total"]) for i, r in rows.items()}
-    assert total["1002"] == total["1004"] == 0
+    assert total["1002"] == 0 and 0 < total["1004"] < 100   # its import stopped: its file
     # the student's files are imported one by one in the sandbox: a syntax error in the 2D
     # file (1003) or a file that floods its output (1005) costs the problems it holds
     assert total["1003"] < 100 and total["1005"] < 100
@@ -170,7 +170,8 @@ def test_every_bad_submission_is_one_row_with_its_status(graded):
             assert 0 < total[ident] < 100
             assert any("not implemented" in t["reason"] for t in result["tests"])
     assert "line" in rows["1003"]["reason"] and "invalid syntax" in rows["1003"]["reason"]
-    assert "time limit" in rows["1004"]["reason"]
+    looping = json.loads((graded["out"] / "1004" / "results.json").read_text())
+    assert any("did not end" in note for note in looping["notes"]), looping["notes"]
     assert "is a directory" in rows["1008"]["reason"]
     assert "not submitted" in rows["1007"]["reason"]
     assert "no folder" in rows["1009"]["reason"]
@@ -194,7 +195,7 @@ def test_results_and_report_say_what_the_class_got_wrong(graded):
     first = [line for line in most.splitlines() if line.startswith("| `")][0]
     assert "not implemented yet" in first                  # the stub's message, id order
     bad = report.split("## Submissions not fully graded")[1]
-    for ident in ("1003", "1004", "1005", "1007", "1008", "1009"):
+    for ident in ("1003", "1007", "1008", "1009"):
         assert f"| {ident} |" in bad
     assert "| 1001 |" not in bad and "| 1006 |" not in bad
     assert not mine(graded["top"])                         # nothing left running

@@ -219,6 +219,8 @@ def test_the_fallback_fits_the_bounds_and_says_so():
     assert bounds.kind == "rlimits" and not bounds.grouped and bounds.procs_files() == []
     rl = bounds.rlimits()
     assert rl["RLIMIT_NPROC"] * rl["RLIMIT_AS"] + limits.DISK <= limits.MEMORY
+    assert rl["RLIMIT_FSIZE"] + bounds.tmpfs_size() == limits.DISK       # log + /tmp
+    assert f"size={bounds.tmpfs_size()}," in bounds.config(1234)["tmpfs"]
     assert rl["RLIMIT_NPROC"] >= 2 and rl["RLIMIT_AS"] >= 768 * MiB   # numpy + scipy fit
     note = bounds.describe()
     assert note.startswith("no control groups") and "4 processes of 960 MiB" in note

@@ -7,6 +7,7 @@ builds trivial submissions (no points for no work). Every graded test has a weig
 problem's weights add up to its points (public + hidden); without the hidden tests the
 public weights are scaled to the problem's points.
 """
+import json
 import os
 import shutil
 import sys
@@ -16,6 +17,7 @@ from pathlib import Path
 from .. import release
 from ..points import POINTS, PUBLIC_POINTS
 from ..sandbox import account, limits
+from ..sandbox.imports import FAILURES_FILE
 from ..sandbox.config import DEFAULT_TIME_LIMIT
 from .intake import ROOT, find_submitted, read_submitted, student_files
 from .options import GradeError, GradeOptions
@@ -85,6 +87,10 @@ def grade_with(submission, options):
         tests, finished = collect_results(records, project, hidden is not None, tail, timed_out)
         for r in records:
             notes += [n for n in r.get("sandbox_notes", []) if isinstance(n, str)]
+        failures = top / "trusted" / FAILURES_FILE      # written by the test processes
+        if failures.exists():
+            notes += [f"{why}: only the tests that use it failed"
+                      for why in json.loads(failures.read_text()).values()]
         if not finished and not timed_out:
             notes.append("the test process ended before its end (a crash?): tests without "
                          "a result count as failed")

@@ -17,6 +17,7 @@ from . import limits
 from .config import CONFIG_ENV
 from .protocol import Op, StudentError
 
+FAILURES_FILE = "import_failures.json"     # beside the configuration: the grade's record
 IMPORT_CPU = 10.0       # seconds of CPU the import of one student module may take
 IMPORT_WALL = 60.0      # ... and of wall clock where it is stuck (asleep, blocked)
 
@@ -33,7 +34,7 @@ def _failures_file():
     """The grade's record of student modules that do not import (shared with the test
     processes of the command-line tests: each failure waited for once per grade)."""
     return os.path.join(os.path.dirname(os.path.abspath(os.environ[CONFIG_ENV])),
-                        "import_failures.json")
+                        FAILURES_FILE)
 
 
 def _import_failure(name):

@@ -25,9 +25,10 @@ is its own, so ``RLIMIT_NPROC`` counts exactly its processes) of
 worker's own and its reaped children's (``/proc/PID/stat``). :meth:`Bounds.describe` names
 what holds, for the grade's notes.
 
-Disk: the jail's ``/tmp`` is a private tmpfs of :data:`DISK` bytes (:func:`tmpfs_options`,
-mounted by ``jail.mount_tmpfs`` in the worker's mount namespace), the only place the
-student's code can write.
+Disk: the jail's ``/tmp`` is a private tmpfs (:func:`tmpfs_options`, mounted by
+``jail.mount_tmpfs`` in the worker's mount namespace), the only place in the jail the
+student's code can write; with the workers' log (:data:`LOG` bytes, ``RLIMIT_FSIZE``) it
+makes :data:`DISK` bytes in all.
 
 Standard library only: the worker (as root, before it drops to the grade's uid) reads the
 files named by :meth:`Bounds.config` to enter the groups; it never imports this module.
@@ -44,7 +45,8 @@ import time
 
 MEMORY = 4 << 30          # bytes held by one grade's processes in all (tmpfs pages included)
 PIDS = 64                 # processes and threads of one grade in all
-DISK = 256 << 20          # bytes one grade can write (its /tmp)
+DISK = 256 << 20          # bytes one grade can write in all: its /tmp and its workers' log
+LOG = 64 << 20            # of which the workers' log (stdout, stderr: RLIMIT_FSIZE caps it)
 DISK_INODES = 8192        # files and folders in that /tmp
 FALLBACK_PIDS = 4         # without cgroups: processes of the grade's uid ...
 #: ... and the address space of each, so that processes x address space + /tmp fit MEMORY.
@@ -236,8 +238,13 @@ class Bounds:
     def rlimits(self):
         """Per-process limits (``resource`` names) to go with the groups, or the fallback."""
         if self.grouped:
-            return {"RLIMIT_AS": self.memory, "RLIMIT_NPROC": self.pids}
-        return {"RLIMIT_AS": FALLBACK_MEMORY, "RLIMIT_NPROC": FALLBACK_PIDS}
+            return {"RLIMIT_AS": self.memory, "RLIMIT_NPROC": self.pids, "RLIMIT_FSIZE": LOG}
+        return {"RLIMIT_AS": FALLBACK_MEMORY, "RLIMIT_NPROC": FALLBACK_PIDS,
+                "RLIMIT_FSIZE": LOG}
+
+    def tmpfs_size(self):
+        """The bytes of the jail's /tmp: what the log leaves of the disk bound."""
+        return max(self.disk - LOG, 1 << 20)
 
     def config(self, uid=None, gid=None):
         """What the test process and the worker need to know (plain JSON data): the groups'
@@ -245,7 +252,7 @@ class Bounds:
         found = {"kind": self.kind, "procs": self.procs_files(), "cpu": self.cpu_file(),
                  "test_procs": self.grade_procs_files()}
         if uid is not None:
-            found["tmpfs"] = tmpfs_options(uid, uid if gid is None else gid, self.disk)
+            found["tmpfs"] = tmpfs_options(uid, uid if gid is None else gid, self.tmpfs_size())
         return found
 
     def cpu_seconds(self):
@@ -328,7 +335,8 @@ class Bounds:
 
     def describe(self):
         """One line for the grade's notes: what bounds the grade as a whole."""
-        disk = f"/tmp a private tmpfs of {_size(self.disk)}"
+        disk = (f"/tmp a private tmpfs of {_size(self.tmpfs_size())} (with the log, "
+                f"{_size(self.disk)} written in all)")
         if self.grouped:
             return (f"the student's processes were bounded together ({self.kind}): "
                     f"{_size(self.memory)} of memory, {self.pids} processes, CPU time "
