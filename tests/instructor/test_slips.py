@@ -12,7 +12,7 @@ import os
 import pytest
 
 from aerial_mobility.instructor import grading
-from aerial_mobility.instructor.points import POINTS
+from aerial_mobility.problems import POINTS
 
 from conftest import ROOT
 

@@ -15,7 +15,7 @@ import tempfile
 from pathlib import Path
 
 from .. import release
-from ..points import POINTS, PUBLIC_POINTS
+from ...problems import POINTS, PUBLIC_POINTS
 from ..sandbox import account, limits
 from ..sandbox.imports import FAILURES_FILE
 from ..sandbox.config import DEFAULT_TIME_LIMIT

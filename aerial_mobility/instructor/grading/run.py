@@ -17,15 +17,11 @@ import subprocess
 import sys
 import time
 
-from ..points import POINTS
+from ...problems import PROBLEMS, marker
 from ..sandbox import limits
 from ..sandbox.config import CONFIG_ENV
 from .results import CHANNEL_ENV, LIMIT_ENV, parse_records, read_channel
 from .staging import PLUGIN_NAME
-
-
-def marker(problem):
-    return problem.replace("-", "")
 
 
 #: ``python -c LAUNCH TOP LOCK ARGS...``: the launcher (in the grader's namespace) makes a
@@ -115,7 +111,7 @@ def run_graded(project, top, hidden, time_limit, test_time_limit=None, lock=None
     grade's uid lock (removed by the launcher if the grader dies). With ``bounds``' CPU
     count, ``time_limit`` counts the grade's CPU seconds (the wall clock stops it only
     at ``limits.STUCK_FACTOR`` times as many seconds: a busy machine costs no points)."""
-    selection = " or ".join(marker(p) for p in POINTS)
+    selection = " or ".join(marker(p) for p in PROBLEMS)
     paths = ["tests"] + (["tests/hidden"] if hidden else [])
     read_fd, write_fd = os.pipe()
     trusted = top / "trusted"
