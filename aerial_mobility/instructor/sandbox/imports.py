@@ -30,14 +30,21 @@ def _import_limit(what):
     raise ImportTimeLimit(what)
 
 
+_FAILED = {}            # module name -> why it does not import (this process's record)
+
+
 def _failures_file():
     """The grade's record of student modules that do not import (shared with the test
     processes of the command-line tests: each failure waited for once per grade)."""
+    if CONFIG_ENV not in os.environ:
+        return None
     return os.path.join(os.path.dirname(os.path.abspath(os.environ[CONFIG_ENV])),
                         FAILURES_FILE)
 
 
 def _import_failure(name):
+    if name in _FAILED or _failures_file() is None:
+        return _FAILED.get(name)
     try:
         with open(_failures_file()) as f:
             found = json.load(f).get(name)
@@ -47,7 +54,10 @@ def _import_failure(name):
 
 
 def _record_failure(name, message):
+    _FAILED[name] = message
     path = _failures_file()
+    if path is None:
+        return
     try:
         with open(path) as f:
             known = json.load(f)

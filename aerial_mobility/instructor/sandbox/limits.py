@@ -41,6 +41,7 @@ import os
 import re
 import secrets
 import signal
+import threading
 import time
 
 MEMORY = 4 << 30          # bytes held by one grade's processes in all (tmpfs pages included)
@@ -429,6 +430,9 @@ def watchdog(clock, seconds, on_limit, wall=None, restore=True):
     (default :data:`STUCK_FACTOR` x ``seconds``; what = "wall"). The main thread only.
     Afterwards the SIGALRM handler is restored, and its timer too if ``restore`` (a watchdog
     inside another goes on with the outer one's ticks)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield                                     # signals reach the main thread only
+        return
     wall = STUCK_FACTOR * seconds if wall is None else wall
     start, began = clock.seconds(), time.monotonic()
 

@@ -502,8 +502,9 @@ def cpu_clock():
     if "clock" not in _STATE:
         def worker_pid():
             current = _STATE["client"]
-            return None if current is None or current.dead else current.proc.pid
-        _STATE["clock"] = limits.CpuClock(config().bounds, worker_pid)
+            proc = getattr(current, "proc", None)        # (None: a worker in a thread)
+            return None if proc is None or current.dead else proc.pid
+        _STATE["clock"] = limits.CpuClock(config().bounds if active() else {}, worker_pid)
     return _STATE["clock"]
 
 
