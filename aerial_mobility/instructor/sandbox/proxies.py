@@ -18,9 +18,10 @@ import types
 
 import numpy as np
 
+from . import imports, limits
 from .client import _STATE, STATS, Client, active, client, config, shutdown
-from .protocol import STUDENT_MODULES, Batch, Key, Op, ProtocolError, Tag, WorkerError, \
-    _BIT_GENERATORS, _encode_state
+from .protocol import STUDENT_MODULES, Batch, Key, Op, ProtocolError, StudentError, Tag, \
+    WorkerError, _BIT_GENERATORS, _encode_state
 
 
 def _bind(proxy, owner, h, path=None):
@@ -495,31 +496,50 @@ def record_class(path, names):
     return _RECORDS[key]
 
 
+def cpu_clock():
+    """The grade's CPU clock in this process (:class:`.limits.CpuClock`): the time limits
+    count CPU seconds, the test process's and the student's processes'."""
+    if "clock" not in _STATE:
+        def worker_pid():
+            current = _STATE["client"]
+            proc = getattr(current, "proc", None)        # (None: a worker in a thread)
+            return None if proc is None or current.dead else proc.pid
+        _STATE["clock"] = limits.CpuClock(config().bounds if active() else {}, worker_pid)
+    return _STATE["clock"]
+
+
 def _module_handle(module, c):
-    """The handle of a proxy module in the current worker (imported again after a restart)."""
+    """The handle of a proxy module in the current worker (imported again after a restart;
+    on first use, in a bounded time: :func:`.imports.load`)."""
     if module.__dict__.get("_am_owner") is not c:
-        remote = c.request(Op.IMPORT, name=module.__name__)
+        remote = imports.load(c, module.__name__, cpu_clock())
         module.__dict__.update(_am_owner=c, _am_hid=object.__getattribute__(remote, "_am_hid"))
     return module.__dict__["_am_hid"]
 
 
 class ProxyModule(types.ModuleType):
-    """A student module: every attribute comes from the worker."""
+    """A student module: every attribute comes from the worker. The module is imported in
+    the worker on the first use of one of its names, not by the import statement; a name
+    that cannot be had is an :class:`.imports.Unusable` that fails where it is used."""
     __am_batch__ = staticmethod(_am_batch)
 
     def __getattr__(self, name):
         if name.startswith("__") and name.endswith("__") and name not in ("__all__",):
             raise AttributeError(name)
         c = client()
-        return c.request(Op.GETATTR, h=_module_handle(self, c), name=name)
+        try:
+            return c.request(Op.GETATTR, h=_module_handle(self, c), name=name)
+        except (StudentError, AttributeError) as exc:
+            if name.startswith("_"):
+                raise AttributeError(name) from None
+            return imports.Unusable(self.__name__, name, type(exc), str(exc))
 
 
 class _Loader(importlib.abc.Loader):
     def create_module(self, spec):
         return ProxyModule(spec.name)
 
-    def exec_module(self, module):
-        _module_handle(module, client())
+    def exec_module(self, module):               # nothing asked of the worker yet
         module.__file__ = os.path.join(config().project, *module.__name__.split(".")) + ".py"
 
 
