@@ -425,8 +425,10 @@ def test_a_class_with_hostile_names_long_and_unicode_ids(graded):
         UNICODE_ID: "does not import"}
     assert float(rows["1001"]["total"]) == 100 and float(rows[LONG_ID]["total"]) == 0
     slip = rows[UNICODE_ID]
-    assert all(float(slip[p]) == 0 for p in POINTS if p.startswith("A"))
-    assert float(slip["total"]) < 100 and "line" in slip["reason"]
+    # a syntax error in quadrotor_2d.py costs exactly the problems of that file (A-1..A-3)
+    assert {p: float(slip[p]) for p in POINTS} == {
+        p: (0.0 if p in ("A-1", "A-2", "A-3") else float(points)) for p, points in POINTS.items()}
+    assert float(slip["total"]) == 70 and "line" in slip["reason"]
     assert float(rows["1009"]["total"]) == 0 and "no folder" in rows["1009"]["reason"]
     assert rows["1001"]["name"] == "'" + '=HYPERLINK("http://evil.example","click") ' \
         "\\x1b]0;pwned\\x07"
