@@ -24,7 +24,9 @@ display exists, so headless runs never block.
 import functools
 import math
 import os
+import re
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
@@ -33,13 +35,13 @@ import numpy as np
 
 from .files import atomic_path
 from .runs import DEFAULT_TOTAL_TIME, GAIN_NAMES
+from .style import (SYMBOLS, AXIS_COLORS, COLUMN, FONT, MARK_COLOR, PALETTE, ROTOR_COLORS, ROTOR_DASHES)
 
 FIGURE_DIR = Path("figures")
-DPI = 100
+DPI = 200                    # PNG pixels per inch: 1300 px across the 6.5 in column
 PNG_LEVEL = 3                # zlib level: about as small as the default 6, in half the time
-AXIS_COLORS = ("tab:blue", "tab:orange", "tab:green")
-ROTOR_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red")
-DESIRED = dict(color="black", linestyle=(0, (5, 3)), linewidth=1.2)    # every desired quantity
+DESIRED = dict(color="black", linestyle=(0, (5, 3)), linewidth=1.1)    # every desired quantity
+REFERENCE = dict(color="#777777", linestyle=(0, (1, 1.5)), linewidth=1.1)  # a reference's own
 DASHES = ((0, (5, 3)), (0, (2, 2)), (0, (7, 2, 1, 2)))                  # per axis, where they share a panel
 PART = {"2d": "A", "3d": "B"}
 CONTROLLER_WORDS = {"cascaded": "cascaded control", "lqr": "LQR", "integral":
@@ -78,15 +80,15 @@ def _angle(value):
     for k in (1, 2, 3, 4, 6, 8, 12):
         for sign in (1, -1):
             if abs(value - sign * math.pi / k) < 1e-3:
-                return ("-" if sign < 0 else "") + ("pi" if k == 1 else f"pi/{k}")
-    return f"{value:g} rad"
+                return ("-" if sign < 0 else "") + (r"\pi" if k == 1 else rf"\pi/{k}")
+    return f"{value:g}" + r"\,\mathrm{rad}"
 
 
 def _seconds(value):
     """A horizon as the assignment writes it: '2 pi s', else '2 s' (3 significant digits)."""
     for k in (1, 2, 3, 4):
         if math.isclose(value, k * math.pi, rel_tol=1e-4):
-            return f"{k if k > 1 else ''} pi s".lstrip()
+            return f"{k if k > 1 else ''}π s"
     return f"{value:.3g} s"
 
 
@@ -101,13 +103,13 @@ def _trajectory_words(run):
         return "spiral"
     reference = params.get("reference")
     if reference == "full":
-        return "figure-8 with p_d, v_d, a_d"
+        return "figure-8 with $p_d$, $v_d$, $a_d$"
     if isinstance(reference, str) and reference.startswith("without"):
-        return f"figure-8 {reference}"
+        return "figure-8 " + " ".join(f"${w}$" if "_" in w else w for w in reference.split())
     if reference == "poly":
         return "rest-to-rest polynomial [0, 0] to [1, 0]"
     if reference == "naive":
-        return "naive reference p_d = [t/T, 0]"
+        return "naive reference $p_d = [t/T, 0]$"
     return None
 
 
@@ -119,19 +121,21 @@ def _parameter_words(run, omit=()):
                 or key in GAIN_NAMES):
             continue          # in the controller / trajectory words, or part of 'gains'
         if key == "gains":
-            shown = [f"{name}={_num(g)}" for name, g in zip(GAIN_NAMES, value) if name not in omit]
+            shown = [f"{SYMBOLS[name]}={_num(g)}" for name, g in zip(GAIN_NAMES, value)
+                     if name not in omit]
             if shown:
                 words.append("gains " + " ".join(shown))
         elif key == "feedforward":
-            words.append("flatness feed-forward omega_d, tau_d" if value == "flat"
-                         else "omega_d = tau_d = 0")
+            words.append(r"flatness feed-forward $\omega_d$, $\tau_d$" if value == "flat"
+                         else r"$\omega_d = \tau_d = 0$")
         elif key == "T":
             words.append(f"T = {_seconds(value)}")
         elif key == "yaw":
-            words.append("yaw_d = 0" if value == "zero" else "yaw_d = (t/total_time) pi/3")
+            words.append(r"$\psi_d = 0$" if value == "zero" else
+                         r"$\psi_d = (t/T)\,\pi/3$")
         elif key == "theta0":
             if value:
-                words.append(f"theta0 = {_angle(value)}")
+                words.append(r"$\theta_0 = " + _angle(value) + "$")
         elif key in ("Q", "R"):
             words.append(f"{key} = diag{_vector(value)}")
         elif key == "disturbance":
@@ -140,16 +144,16 @@ def _parameter_words(run, omit=()):
                           "none": "no disturbance"}.get(value, f"disturbance {value}"))
         elif key == "K_I":
             if "K_I" not in omit:
-                words.append(f"K_I = {_num(value)} 1/s³")
+                words.append(f"$K_I$ = {_num(value)} 1/s³")
         elif key == "A_s":
-            words.append(f"A_s = {_num(value)} I")
+            words.append(f"$A_s$ = {_num(value)} I")
         elif key == "lpf_alpha":
-            words.append(f"low-pass alpha = {_num(value)}")
+            words.append(rf"low-pass $\alpha$ = {_num(value)}")
         elif key not in omit:
             words.append(f"{key} = {_vector(value) if isinstance(value, (list, tuple)) else value}")
     if "T" not in run.params and not math.isclose(run.total_time, DEFAULT_TOTAL_TIME[run.vehicle],
                                                   rel_tol=1e-6):
-        words.append(f"total_time = {_seconds(run.total_time)}")
+        words.append(f"$T$ = {_seconds(run.total_time)}")
     return words
 
 
@@ -175,50 +179,73 @@ def _metrics_line(result):
     if m is None or m.get("energy") is None:
         return ""
     axes = [a for a in m["rmse"] if a != "combined"]
-    text = ("RMSE " + ", ".join(f"{a} {m['rmse'][a]:.3g}" for a in axes)
-            + f" m (combined {m['rmse']['combined']:.3g} m); average control energy "
-            f"{m['energy']:.3g} N²")
+    text = ("RMSE " + ", ".join(f"{a} {m['rmse'][a]:.4f}" for a in axes)
+            + f" m (combined {m['rmse']['combined']:.4f} m); energy {m['energy']:.4f} N²")
     if m.get("saturation"):
-        text += f"; a rotor saturated in {100 * m['saturation']:.2g} % of the steps"
+        text += f"; saturated {100 * m['saturation']:.1f} % of steps"
     return text
 
 
 # ------------------------------------------------------------------- layout
 # A fixed layout, in inches, the same for every figure of a kind: computed once, never
 # by a layout engine at draw time (constrained layout was most of a figure's time).
-FIG_WIDTH = 14.0                   # in
-LEFT, RIGHT, TOP, BOTTOM = 0.8, 0.3, 0.7, 0.45   # in: y labels; title above; metrics below
-COL_GAP = 0.95                     # in between panels: the next panel's y label and ticks
-LEGEND_BAND, PANEL, TICK_BAND = 0.5, 2.15, 0.55  # in per row: legend, axes, x ticks + label
+# Figures are drawn at the width of a text column (style.COLUMN = 6.5 in) with fonts of
+# at least style.MIN_POINTS there: pasted at that width, nothing needs scaling.
+FIG_WIDTH = COLUMN                 # in
+LEFT, RIGHT, TOP, BOTTOM = 0.6, 0.12, 0.52, 0.3   # in: y labels; title above; footer below
+COL_GAP = 0.62                     # in between the two columns: the right panel's y label
+LEGEND_BAND, PANEL, TICK_BAND = 0.36, 0.92, 0.34  # in per row: legend, axes, x ticks + label
 ROW = LEGEND_BAND + PANEL + TICK_BAND
-PANEL_WIDTH = (FIG_WIDTH - LEFT - RIGHT - 2 * COL_GAP) / 3
-LEGEND_FONT = 8.33                 # pt ("small"): legends are sized from it
+COLUMNS = 2
+PANEL_WIDTH = (FIG_WIDTH - LEFT - RIGHT - (COLUMNS - 1) * COL_GAP) / COLUMNS
+LEGEND_FONT = FONT["legend"]       # pt: legends are sized from it
 MEAN_WINDOW = 0.1                  # s: the moving mean drawn over noisy rotor forces and d_hat
 OVERSHOOT_MARKED = 2.0             # %: a smaller peak is noise on a settled response: not marked
+TITLE_CHARACTERS = 96              # a title line (bold, FONT["title"]) fits the figure's width
+
+#: The axis labels (mathtext symbols, units in parentheses).
+LABELS = {"time": "time (s)", "x": "$x$ (m)", "y": "$y$ (m)", "z": "$z$ (m)",
+          "v": "velocity (m/s)", "u": "rotor force (N)", "theta": r"$\theta$ (rad)",
+          "omega": r"$\omega$ (rad/s)", "error": r"$|p - p_d|$ (m)",
+          "attitude": "attitude (rad)", "yaw": r"yaw $\psi$ (rad)",
+          "rate": r"$\omega$ (rad/s)", "d": r"$d$, $\hat d$ (m/s²)",
+          "d_error": r"$\hat d - d$ (m/s²)"}
 
 
 def _height(rows):
     return TOP + rows * ROW + BOTTOM
 
 
-def _rect(rows, row, col, rowspan=1, colspan=1, legend=True):
+def _rect(rows, row, col, rowspan=1, colspan=1, legend=True, top=TOP):
     """``[x0, y0, w, h]`` (figure fractions) of a panel; ``legend=False`` also gives it
     the legend band above and the tick band below (the 3D path)."""
-    height = _height(rows)
-    top = TOP + row * ROW + (LEGEND_BAND if legend else 0.0)
-    bottom = TOP + (row + rowspan) * ROW - (TICK_BAND if legend else 0.0)
+    height = top + rows * ROW + BOTTOM
+    upper = top + row * ROW + (LEGEND_BAND if legend else 0.0)
+    bottom = top + (row + rowspan) * ROW - (TICK_BAND if legend else 0.0)
     x0 = LEFT + col * (PANEL_WIDTH + COL_GAP)
     width = colspan * PANEL_WIDTH + (colspan - 1) * COL_GAP
-    return [x0 / FIG_WIDTH, 1 - bottom / height, width / FIG_WIDTH, (bottom - top) / height]
+    return [x0 / FIG_WIDTH, 1 - bottom / height, width / FIG_WIDTH, (bottom - upper) / height]
+
+
+_MATH_WORDS = {r"\theta": "θ", r"\omega": "ω", r"\tau": "τ", r"\psi": "ψ", r"\hat": "",
+               r"\pi": "π", r"\times": "×", r"\,": " "}
+
+
+def plain(text):
+    """``text`` with its mathtext markup removed (what a reader sees): for widths."""
+    for word, char in _MATH_WORDS.items():
+        text = text.replace(word, char)
+    return "".join(c for c in text if c not in "${}_^\\")
 
 
 @functools.lru_cache(maxsize=None)
 def _text_width(text):
-    """Width (in) of ``text`` in the legend font, measured with the font itself."""
+    """Width (in) of ``text`` (mathtext markup dropped) in the legend font, measured with
+    the font itself."""
     from matplotlib.font_manager import FontProperties, findfont, get_font
     font = get_font(findfont(FontProperties()))
     font.set_size(LEGEND_FONT, 72)
-    font.set_text(text, 0.0)
+    font.set_text(plain(text), 0.0)
     return font.get_width_height()[0] / 64 / 72
 
 
@@ -226,10 +253,10 @@ def _columns(labels, width):
     """The most legend columns (fewest rows) whose width fits ``width`` (in).
 
     A legend fills its columns top to bottom, the first ``n % ncol`` columns one entry
-    longer (matplotlib's rule); a column is as wide as its longest entry (handle 2.2 em,
-    pad 0.8 em, the text), columns 1 em apart."""
+    longer (matplotlib's rule); a column is as wide as its longest entry (handle 1.8 em,
+    pad 0.6 em, the text), columns 1 em apart."""
     em = LEGEND_FONT / 72
-    entry = [3.0 * em + 1.05 * _text_width(s) for s in labels]
+    entry = [2.6 * em + 1.08 * _text_width(s) for s in labels]
     for ncol in range(len(labels), 1, -1):
         rows, long = divmod(len(labels), ncol)
         sizes = [rows + 1] * long + [rows] * (ncol - long)
@@ -240,29 +267,40 @@ def _columns(labels, width):
     return 1
 
 
+def legend_rows(labels, width):
+    """How many rows a legend of ``labels`` takes in ``width`` inches."""
+    return math.ceil(len(labels) / _columns(labels, width)) if labels else 0
+
+
 # ------------------------------------------------------------------ panels
-def _legend(ax):
+def _legend(ax, room=None):
     """The legend above the panel, outside the data, as many columns as fit its width."""
     handles, labels = ax.get_legend_handles_labels()
+    room = _legend_room(ax) if room is None else room
     ax.legend(handles, labels, loc="lower left", bbox_to_anchor=(0.0, 1.0),
-              ncol=_columns(labels, _legend_room(ax)), fontsize=LEGEND_FONT, frameon=False,
-              borderaxespad=0.2, handlelength=2.2, columnspacing=1.0, handletextpad=0.8)
+              ncol=_columns(labels, room), fontsize=LEGEND_FONT, frameon=False,
+              borderaxespad=0.15, handlelength=1.8, columnspacing=1.0, handletextpad=0.6,
+              labelspacing=0.25, borderpad=0.2)
 
 
 def _legend_room(ax):
     """Inches from the panel's left edge to the next panel's legend (or the figure's edge)."""
-    left = ax.get_position().x0 * FIG_WIDTH
-    if left + PANEL_WIDTH + COL_GAP < FIG_WIDTH - RIGHT:     # short of the next legend
-        return PANEL_WIDTH + COL_GAP - 0.15
-    return FIG_WIDTH - left - 0.1
+    fig_width = ax.figure.get_size_inches()[0]
+    left = ax.get_position().x0 * fig_width
+    if left + PANEL_WIDTH + COL_GAP < fig_width - RIGHT:     # short of the next legend
+        return PANEL_WIDTH + COL_GAP - 0.12
+    return fig_width - left - 0.05
 
 
-def _moving_mean(y, n):
-    """Centred mean over ``n`` samples along the first axis (shorter windows at the ends)."""
+def moving_mean(y, n):
+    """Centred mean over ``2 (n // 2) + 1`` samples along the first axis; near the ends
+    the window shrinks symmetrically, so the first and last samples are the samples
+    themselves (d_hat(0) = 0 stays 0; a rotor saturated at t = 0 shows)."""
     y = np.asarray(y, dtype=float)
     c = np.concatenate([np.zeros((1,) + y.shape[1:]), np.cumsum(y, axis=0)])
     k = np.arange(len(y))
-    lo, hi = np.clip(k - n // 2, 0, len(y)), np.clip(k - n // 2 + n, 0, len(y))
+    half = np.minimum(np.minimum(k, len(y) - 1 - k), n // 2)
+    lo, hi = k - half, k + half + 1
     return (c[hi] - c[lo]) / (hi - lo).reshape((-1,) + (1,) * (y.ndim - 1))
 
 
@@ -271,10 +309,10 @@ def _window(t):
     return max(1, int(round(MEAN_WINDOW / dt)))
 
 
-def _noisy(ax, t, y, color, label):
+def _noisy(ax, t, y, color, label, **style):
     """A noisy signal: the raw samples faint, their moving mean solid (labelled)."""
-    ax.plot(t, y, color=color, linewidth=0.6, alpha=0.3)
-    ax.plot(t, _moving_mean(y, _window(t)), color=color, linewidth=1.3, label=label)
+    ax.plot(t, y, color=color, linewidth=0.5, alpha=0.3)
+    ax.plot(t, moving_mean(y, _window(t)), color=color, linewidth=1.1, label=label, **style)
 
 
 def _step_marks(ax, t, y, target, y0, rise, over, color):
@@ -286,23 +324,22 @@ def _step_marks(ax, t, y, target, y0, rise, over, color):
     if rise is not None:
         t10 = t[np.flatnonzero((y - y0) / step >= 0.1)[0]]
         ax.axvspan(t10, t10 + rise, color=color, alpha=0.15, lw=0,
-                   label=f"rise time {rise:.2f} s (10-90 %)")
+                   label=f"rise time {rise:.2f} s")
     if over is None:
         return
     if over > OVERSHOOT_MARKED:
         k = int(np.argmax(np.sign(step) * (y - target)))
-        ax.plot(t[k], y[k], "v" if step < 0 else "^", color="crimson", markersize=7,
+        ax.plot(t[k], y[k], "v" if step < 0 else "^", color="black", markersize=5,
                 label=f"max overshoot {over:.1f} %")
     else:
-        text = ("no overshoot (target not passed)" if over == 0 else
-                f"overshoot {over:.1f} % (< {OVERSHOOT_MARKED:g} %, unmarked)")
+        text = ("no overshoot" if over == 0 else f"overshoot {over:.1f} % (unmarked)")
         ax.plot([], [], " ", label=text)
 
 
 def _position_panel(ax, result, ref, i, name):
     run, log = result.run, result.log
-    ax.plot(log.t, log.p[:, i], color=AXIS_COLORS[i], label=f"{name}")
-    ax.plot(log.t, ref.p[:, i], label=f"{name}_d (desired)", **DESIRED)
+    ax.plot(log.t, log.p[:, i], color=AXIS_COLORS[i], label=f"${name}$")
+    ax.plot(log.t, ref.p[:, i], label=f"${name}_d$ (desired)", **DESIRED)
     target = getattr(run.trajectory, "step_target", None)
     if target is not None and result.metrics and len(log.t):
         _step_marks(ax, log.t, log.p[:, i], target[i], log.p[0, i],
@@ -316,23 +353,38 @@ def _vector_panel(ax, t, values, names, desired=None, note=None):
         ax.plot(t, values[:, i], color=AXIS_COLORS[i], label=name)
     if desired is not None and np.any(desired != 0):
         for i, name in enumerate(names):
-            ax.plot(t, desired[:, i], color=AXIS_COLORS[i], linestyle=DASHES[i % 3],
-                    linewidth=1.2, alpha=0.9, label=f"{name}_d")
+            ax.plot(t, desired[:, i], color=AXIS_COLORS[i], linestyle=DASHES[0],
+                    linewidth=1.0, alpha=0.9)
+        ax.plot([], [], label="dashed: desired", **DESIRED)
         if note:
             ax.plot([], [], " ", label=note)
     _legend(ax)
 
 
+def fitted_limits(values, marks=(), margin=0.06):
+    """``(low, high)`` that fit ``values`` (with a margin), and the ``marks`` inside it."""
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    low, high = (float(values.min()), float(values.max())) if values.size else (0.0, 1.0)
+    span = max(high - low, 1e-3 * max(abs(high), abs(low), 1e-3))
+    low, high = low - margin * span, high + margin * span
+    return (low, high), [m for m in marks if low <= m <= high]
+
+
 def _rotor_panel(ax, log, limits):
     """Each rotor's force as its 0.1 s mean (raw samples faint: with noise and adaptive
-    control they would merge into one band), and the rotor limits."""
+    control they would merge into one band); the axis fits the forces and marks the
+    rotor limits that lie in its range."""
     for i in range(log.u.shape[1]):
-        _noisy(ax, log.t, log.u[:, i], ROTOR_COLORS[i], f"u{i + 1}")
-    ax.plot([], [], color="gray", linewidth=0.6, alpha=0.5,
-            label=f"raw (faint); solid: {MEAN_WINDOW:g} s mean")
-    for k, limit in enumerate(limits):
-        ax.axhline(limit, color="gray", linestyle=":", linewidth=1.0,
-                   label="rotor limits" if k else None)
+        _noisy(ax, log.t, log.u[:, i], ROTOR_COLORS[i], f"$u_{i + 1}$",
+               linestyle=ROTOR_DASHES[i])
+    ax.plot([], [], color="gray", linewidth=0.5, alpha=0.5, label="raw")
+    (low, high), shown = fitted_limits(log.u, limits)
+    for k, limit in enumerate(shown):
+        ax.axhline(limit, color="black", linestyle=":", linewidth=0.9,
+                   label="rotor limit" if k == 0 else None)
+    ax.set_ylim(low, high)
+    ax.set_autoscaley_on(False)
     _legend(ax)
 
 
@@ -349,66 +401,141 @@ def _reference_theta(ref, g):
     return np.asarray(theta)
 
 
-def _theta_panels(ax_theta, ax_omega, log, ref, dropped):
+def _theta_panels(ax_theta, ax_omega, result, ref, dropped):
     from .. import Quadrotor_2D
-    ax_theta.plot(log.t, log.attitude, color="tab:purple", label="theta")
+    log = result.log
+    ax_theta.plot(log.t, log.attitude, color=PALETTE[4], label=r"$\theta$ (flown)")
+    commanded = commanded_attitude(result.run, log)
+    if commanded is not None:
+        ax_theta.plot(log.t, commanded, label=r"$\theta_d$ (commanded)", **DESIRED)
     theta_ref = _reference_theta(ref, Quadrotor_2D().g)
     if theta_ref is not None:
-        label = ("theta of the reference (its a_d not fed to the controller)" if "a" in dropped
-                 else "theta of the reference, -atan2(a_x,d, a_y,d + g)")
-        ax_theta.plot(log.t, theta_ref, label=label, **DESIRED)
+        label = (r"$\theta$ of the reference (its $a_d$ not fed)" if "a" in dropped
+                 else r"$\theta$ of the reference")
+        ax_theta.plot(log.t, theta_ref, label=label, **REFERENCE)
     _legend(ax_theta)
-    ax_omega.plot(log.t, log.omega, color="tab:brown", label="omega")
+    ax_omega.plot(log.t, log.omega, color=PALETTE[4], label=r"$\omega$")
     omega_d = np.broadcast_to(log.ref.omega_d, log.t.shape)
     if np.any(omega_d != 0):
-        ax_omega.plot(log.t, omega_d, label="omega_d (flatness feed-forward)", **DESIRED)
+        ax_omega.plot(log.t, omega_d, label=r"$\omega_d$ (flatness feed-forward)", **DESIRED)
     _legend(ax_omega)
 
 
-def _desired_path(ax, p_d):
+def _attitude_panels(ax_att, result):
+    """Roll and pitch flown (solid) against those of the commanded R_d (dashed); yaw
+    against yaw_d (dashed)."""
+    log = result.log
+    commanded = commanded_attitude(result.run, log)
+    for i, name in enumerate(("roll", "pitch")):
+        ax_att.plot(log.t, log.attitude[:, i], color=AXIS_COLORS[i], label=name)
+        if commanded is not None:
+            ax_att.plot(log.t, commanded[:, i], color=AXIS_COLORS[i], linestyle=DASHES[0],
+                        linewidth=1.0)
+    ax_att.plot(log.t, log.attitude[:, 2], color=AXIS_COLORS[2], label="yaw")
+    ax_att.plot(log.t, np.broadcast_to(log.ref.yaw, log.t.shape), color=AXIS_COLORS[2],
+                linestyle=DASHES[0], linewidth=1.0)
+    ax_att.plot([], [], label=r"dashed: commanded ($R_d$, $\psi_d$)", **DESIRED)
+    _legend(ax_att)
+
+
+def commanded_attitude(run, log):
+    """The attitude the cascade's outer loop commanded at each sample, from the logged
+    state and reference: 2D ``theta_d = -atan2(f_d,x, f_d,y)``, 3D roll and pitch of
+    ``R_d = R_AE R_EB`` (SPEC section 3; ``f_d`` reduced by the ``d_hat`` the adaptive
+    law used). None for LQR, which commands no attitude, or an empty log."""
+    from .. import Quadrotor, Quadrotor_2D
+    from .runs import make_robot
+    if run.controller == "lqr" or not len(log.t):
+        return None
+    robot = make_robot(run)
+    ref = log.ref
+    e_p, e_v = log.p - ref.p, log.v - ref.v
+    if isinstance(robot, Quadrotor_2D):
+        f_d = np.array([0.0, robot.g]) + ref.a - robot.K_P * e_p - robot.K_D * e_v
+        return -np.arctan2(f_d[:, 0], f_d[:, 1])
+    assert isinstance(robot, Quadrotor)
+    f_d = np.array([0.0, 0.0, robot.g]) + ref.a - robot.K_P * e_p - robot.K_D * e_v
+    if run.controller in ("integral", "l1") and log.d_hat is not None:
+        used = np.concatenate([log.d_hat[1:], log.d_hat[-1:]])    # updated, then used
+        f_d = f_d - used
+    from scipy.spatial.transform import Rotation
+    yaw = np.broadcast_to(ref.yaw, log.t.shape)
+    z_d = f_d / np.linalg.norm(f_d, axis=1, keepdims=True)
+    R_AE = Rotation.from_euler("z", np.asarray(yaw, dtype=float)[:, None])
+    z_E = R_AE.inv().apply(z_d)
+    n = np.cross([0.0, 0.0, 1.0], z_E)
+    rho = np.arctan2(np.linalg.norm(n, axis=1), z_E[:, 2])
+    norm_n = np.linalg.norm(n, axis=1, keepdims=True)
+    axis = np.divide(n, norm_n, out=np.zeros_like(n), where=norm_n > 1e-12)
+    R_d = (R_AE * Rotation.from_rotvec(axis * rho[:, None])).as_matrix()
+    roll = np.arctan2(R_d[:, 2, 1], R_d[:, 2, 2])
+    pitch = -np.arcsin(np.clip(R_d[:, 2, 0], -1.0, 1.0))
+    return np.stack([roll, pitch], axis=1)
+
+
+def _desired_path(ax, p_d, label="desired"):
     """The desired path dashed; a setpoint (a constant reference) as a cross."""
     if np.ptp(p_d, axis=0).max() == 0:
-        ax.plot(*[[v] for v in p_d[0]], "x", color="black", markersize=10, mew=2,
+        ax.plot(*[[v] for v in p_d[0]], "x", color="black", markersize=7, mew=1.5,
                 label="setpoint (desired)")
     else:
-        ax.plot(*p_d.T, label="desired", **DESIRED)
+        ax.plot(*p_d.T, label=label, **DESIRED)
 
 
 def _path_2d(ax, log):
-    ax.plot(log.p[:, 0], log.p[:, 1], color="tab:blue", label="flown")
+    ax.plot(log.p[:, 0], log.p[:, 1], color=PALETTE[0], label="flown")
     _desired_path(ax, log.ref.p)
-    ax.plot(*log.p[0], "o", color="tab:green", label="start")
-    ax.plot(*log.p[-1], "s", color="tab:red", label="end")
+    ax.plot(*log.p[0], "o", color="black", markerfacecolor="white", markersize=5,
+            label="start")
+    ax.plot(*log.p[-1], "s", color="black", markersize=4, label="end")
     _legend(ax)
 
 
 def _path_3d(ax, log):
     p, p_d = log.p, log.ref.p
-    ax.plot(p[:, 0], p[:, 1], p[:, 2], color="tab:blue", label="flown")
+    ax.plot(p[:, 0], p[:, 1], p[:, 2], color=PALETTE[0], label="flown")
     _desired_path(ax, p_d)
-    ax.plot(*[[v] for v in p[0]], "o", color="tab:green", label="start")
-    ax.plot(*[[v] for v in p[-1]], "s", color="tab:red", label="end")
+    ax.plot(*[[v] for v in p[0]], "o", color="black", markerfacecolor="white", markersize=5,
+            label="start")
+    ax.plot(*[[v] for v in p[-1]], "s", color="black", markersize=4, label="end")
     both = np.concatenate([p, p_d])
     low, high = both.min(axis=0), both.max(axis=0)
     span = np.maximum(high - low, 0.3 * (high - low).max() + 1e-9)
     centre = (low + high) / 2
     for setter, c, s in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), centre, span):
         setter(c - 0.55 * s, c + 0.55 * s)
-    ax.set_box_aspect(span, zoom=0.92)
+    ax.set_box_aspect(span, zoom=0.9)
     handles, labels = ax.get_legend_handles_labels()
     ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 1.0), ncol=4,
-              fontsize=LEGEND_FONT, frameon=False, borderaxespad=0.0, columnspacing=1.0)
+              fontsize=LEGEND_FONT, frameon=False, borderaxespad=0.0, columnspacing=1.0,
+              handlelength=1.8)
 
 
-def _disturbance_panels(axs, log):
-    """d_hat per axis (raw faint, its 0.1 s mean solid) under the true d, dashed on top."""
+def _error_panel(ax, log, axes):
+    """The tracking error: its norm in black, each axis's error faint in its colour."""
+    e = log.p - log.ref.p
+    for i, name in enumerate(axes):
+        ax.plot(log.t, np.abs(e[:, i]), color=AXIS_COLORS[i], linewidth=0.8, alpha=0.8,
+                label=f"$|{name} - {name}_d|$")
+    ax.plot(log.t, np.linalg.norm(e, axis=1), color="black", linewidth=1.2, label="$|p - p_d|$")
+    _legend(ax)
+
+
+def _disturbance_panels(ax_d, ax_err, log):
+    """d_hat per axis (its 0.1 s mean; raw faint) under the true d, dashed on top; and
+    the estimate's error d_hat - d."""
     d = np.zeros((len(log.t), 3)) if log.d is None else log.d     # the d the run applied
-    for i, (ax, name) in enumerate(zip(axs, "xyz")):
-        ax.plot(log.t, d[:, i], label=f"d_{name} (true)", zorder=3,
-                **{**DESIRED, "linewidth": 1.6})
-        _noisy(ax, log.t, log.d_hat[:, i], AXIS_COLORS[i],
-               f"d_hat_{name} (estimate: {MEAN_WINDOW:g} s mean, raw faint)")
-        _legend(ax)
+    for i, name in enumerate("xyz"):
+        _noisy(ax_d, log.t, log.d_hat[:, i], AXIS_COLORS[i], r"$\hat d_%s$" % name)
+        ax_d.plot(log.t, d[:, i], color=AXIS_COLORS[i], zorder=3,
+                  linestyle=DESIRED["linestyle"], linewidth=1.3)
+        ax_err.plot(log.t, moving_mean(log.d_hat[:, i] - d[:, i], _window(log.t)),
+                    color=AXIS_COLORS[i], linewidth=1.1, label=r"$\hat d_%s - d_%s$" % (name, name))
+    ax_d.plot([], [], label="dashed: true $d$", **DESIRED)
+    ax_d.plot([], [], color="gray", linewidth=0.5, alpha=0.5, label="raw")
+    _legend(ax_d)
+    ax_err.axhline(0.0, color="black", linewidth=0.6)
+    _legend(ax_err)
 
 
 def _figure_reference(run, log):
@@ -501,6 +628,27 @@ def _new_figure(width, height, pyplot=False, layout=None):
     return fig
 
 
+#: Panel places per figure kind: name -> (row, column[, rowspan, colspan]); the y label.
+PLACES = {
+    "2d": {"x": (0, 0), "y": (0, 1), "v": (1, 0), "u": (1, 1), "theta": (2, 0),
+           "omega": (2, 1), "path": (3, 0), "error": (3, 1)},
+    "3d": {"x": (0, 0), "y": (0, 1), "z": (1, 0), "error": (1, 1), "v": (2, 0), "u": (2, 1),
+           "attitude": (3, 0), "path": (3, 1, 2), "rate": (4, 0)},
+}
+PLACES["3d+d"] = {**PLACES["3d"], "d": (5, 0), "d_error": (5, 1)}
+AXIS_LABELS = {**LABELS, "v": "velocity (m/s)", "path": None}
+
+
+def _apply_fonts():
+    """Every text of the figures at least :data:`~.style.MIN_POINTS` at the column width."""
+    matplotlib.rcParams.update({
+        "font.size": FONT["label"], "axes.labelsize": FONT["label"],
+        "axes.titlesize": FONT["title"], "xtick.labelsize": FONT["tick"],
+        "ytick.labelsize": FONT["tick"], "legend.fontsize": FONT["legend"],
+        "figure.titlesize": FONT["title"], "mathtext.default": "it",
+        "xtick.major.pad": 2.0, "ytick.major.pad": 2.0, "axes.labelpad": 2.0})
+
+
 class _Template:
     """The panels of one kind of run figure (2D; 3D; 3D with the B-3 disturbance row), laid
     out once: axes, labels, grids and tick locators. :meth:`clear` removes one run's data
@@ -508,54 +656,41 @@ class _Template:
 
     def __init__(self, kind, pyplot=False):
         from matplotlib.ticker import MaxNLocator
+        _apply_fonts()
         self.kind = kind
-        rows = 4 if kind == "3d+d" else 3
+        places = PLACES[kind]
+        rows = 1 + max(place[0] for place in places.values())
         self.fig = fig = _new_figure(FIG_WIDTH, _height(rows), pyplot)
         fig.set_dpi(DPI)
-        rect = lambda *a, **k: _rect(rows, *a, **k)
-        names = ("x", "y") if kind == "2d" else ("x", "y", "z")
         ax = {}
-        for i, name in enumerate(names):
-            ax[name] = self._time_axes(rect(0, i), f"{name} (m)")
-        ax["v"] = self._time_axes(rect(1, 0), "velocity (m/s)")
-        ax["u"] = self._time_axes(rect(1, 1), "rotor force (N)")
-        if kind == "2d":
-            ax["path"] = fig.add_axes(rect(0, 2, rowspan=2), xlabel="x (m)", ylabel="y (m)")
-            _fixed_labels(ax["path"], rect(0, 2, rowspan=2), fig)
-            ax["path"].yaxis.set_label_coords(ax["path"].yaxis.label.get_position()[0], 0.75)
-            ax["path"].grid(True, alpha=0.3)
-            ax["path"].set_aspect("equal", adjustable="datalim")
-            ax["theta"] = self._time_axes(rect(2, 0), "theta (rad)")
-            ax["omega"] = self._time_axes(rect(2, 1), "omega (rad/s)")
-            ax["error"] = self._time_axes(rect(2, 2), "position error (m)")
-        else:
-            x0, y0, w, h = rect(1, 2, rowspan=2, legend=False)
-            ax["path"] = path = fig.add_axes([x0 - 0.02, y0, w + 0.03, h], projection="3d")
-            for axis, label in zip((path.xaxis, path.yaxis, path.zaxis), ("x", "y", "z")):
-                axis.set_major_locator(MaxNLocator(3))
-                axis.set_label_text(f"{label} (m)")
-                axis.set_tick_params(labelsize="small", pad=1)
-                axis.labelpad = 12 if label == "y" else 6
-            path.view_init(elev=25, azim=-60)
-            ax["angle"] = self._time_axes(rect(2, 0), "angle (rad)")
-            ax["rate"] = self._time_axes(rect(2, 1), "body rate (rad/s)")
-            if kind == "3d+d":
-                for i, name in enumerate("xyz"):
-                    ax[f"d{name}"] = self._time_axes(rect(3, i), f"d_{name} (m/s²)")
+        for name, (row, col, *span) in places.items():
+            rect = _rect(rows, row, col, *span)
+            if name == "path" and kind != "2d":
+                x0, y0, w, h = _rect(rows, row, col, *span, legend=False)
+                ax["path"] = path = fig.add_axes([x0 - 0.03, y0, w + 0.05, h], projection="3d")
+                for axis, label in zip((path.xaxis, path.yaxis, path.zaxis), "xyz"):
+                    axis.set_major_locator(MaxNLocator(3))
+                    axis.set_label_text(f"${label}$ (m)")
+                    axis.set_tick_params(labelsize=FONT["tick"], pad=0)
+                    axis.labelpad = -2
+                path.view_init(elev=25, azim=-60)
+            elif name == "path":
+                ax["path"] = fig.add_axes(rect, xlabel=LABELS["x"], ylabel=LABELS["y"])
+                _fixed_labels(ax["path"], rect, fig)
+                ax["path"].grid(True, alpha=0.3)
+                ax["path"].set_aspect("equal", adjustable="datalim")
+                ax["path"].xaxis.set_major_locator(MaxNLocator(5))
+                ax["path"].yaxis.set_major_locator(MaxNLocator(4))
+            else:
+                ax[name] = self._time_axes(rect, LABELS[name])
         self.axes = ax
-        self.title = fig.suptitle(" ", y=1 - 0.12 / _height(rows), va="top",
-                                  fontsize="large", fontweight="bold")
-        self.footer = fig.text(0.5, 0.12 / _height(rows), "", ha="center", va="bottom",
-                               fontsize="medium")
+        self.title = fig.suptitle(" ", y=1 - 0.06 / _height(rows), va="top",
+                                  fontsize=FONT["title"], fontweight="bold")
+        self.footer = fig.text(0.5, 0.05 / _height(rows), "", ha="center", va="bottom",
+                               fontsize=FONT["footer"])
 
     def _time_axes(self, rect, ylabel):
-        from matplotlib.ticker import MaxNLocator
-        ax = self.fig.add_axes(rect, xlabel="time (s)", ylabel=ylabel)
-        ax.grid(True, alpha=0.3)
-        ax.yaxis.set_major_locator(MaxNLocator(6))
-        ax.xaxis.set_major_locator(MaxNLocator(6, integer=True))
-        _fixed_labels(ax, rect, self.fig)
-        return ax
+        return time_axes(self.fig, rect, ylabel)
 
     def clear(self):
         """Remove the previous run's lines, spans, markers and legends."""
@@ -564,17 +699,30 @@ class _Template:
                 artist.remove()
             if ax.get_legend() is not None:
                 ax.get_legend().remove()
+            if ax.name != "3d":
+                ax.set_autoscaley_on(True)
         self.title.set_text("")
         self.footer.set_text("")
+
+
+def time_axes(fig, rect, ylabel):
+    """A panel over time at ``rect``: grid, at most 5 y ticks, labels at fixed places."""
+    from matplotlib.ticker import MaxNLocator
+    ax = fig.add_axes(rect, xlabel="time (s)", ylabel=ylabel)
+    ax.grid(True, alpha=0.3)
+    ax.yaxis.set_major_locator(MaxNLocator(5))
+    ax.xaxis.set_major_locator(MaxNLocator(6, integer=True))
+    _fixed_labels(ax, rect, fig)
+    return ax
 
 
 def _fixed_labels(ax, rect, fig):
     """Axis labels at a fixed distance from the panel (in), not placed by measuring the
     tick labels at every draw: the x label under the tick band, the y label left of
-    tick labels of up to 7 characters."""
+    tick labels of up to 6 characters."""
     width, height = fig.get_size_inches()
-    ax.xaxis.set_label_coords(0.5, -0.36 / (rect[3] * height))
-    ax.yaxis.set_label_coords(-0.62 / (rect[2] * width), 0.5)
+    ax.xaxis.set_label_coords(0.5, -0.2 / (rect[3] * height))
+    ax.yaxis.set_label_coords(-0.44 / (rect[2] * width), 0.5)
 
 
 _TEMPLATES = {}                     # kind -> _Template: one per process, reused run after run
@@ -605,26 +753,20 @@ def run_figure(result, reuse=False, pyplot=False):
     names = ("x", "y") if planar else ("x", "y", "z")
     for i, name in enumerate(names):
         _position_panel(ax[name], result, ref, i, name)
-    _vector_panel(ax["v"], log.t, log.v, [f"v{a}" for a in names], ref.v,
-                  "(v_d not fed to the controller)" if "v" in dropped else None)
+    _vector_panel(ax["v"], log.t, log.v, [f"$v_{a}$" for a in names], ref.v,
+                  "($v_d$ not fed to the controller)" if "v" in dropped else None)
     vehicle = Quadrotor_2D() if planar else Quadrotor()
     _rotor_panel(ax["u"], log, (vehicle.umin, vehicle.umax))
+    _error_panel(ax["error"], log, names)
     if planar:
         _path_2d(ax["path"], log)
-        _theta_panels(ax["theta"], ax["omega"], log, ref, dropped)
-        ax["error"].plot(log.t, np.linalg.norm(log.p - log.ref.p, axis=1), color="tab:red",
-                         label="|p - p_d|")
-        _legend(ax["error"])
+        _theta_panels(ax["theta"], ax["omega"], result, ref, dropped)
     else:
         _path_3d(ax["path"], log)
-        for i, name in enumerate(("roll", "pitch", "yaw")):
-            ax["angle"].plot(log.t, log.attitude[:, i], color=AXIS_COLORS[i], label=name)
-        ax["angle"].plot(log.t, np.broadcast_to(log.ref.yaw, log.t.shape),
-                         label="yaw_d (desired)", **DESIRED)
-        _legend(ax["angle"])
-        _vector_panel(ax["rate"], log.t, log.omega, ["omega_x", "omega_y", "omega_z"])
+        _attitude_panels(ax["attitude"], result)
+        _vector_panel(ax["rate"], log.t, log.omega, [r"$\omega_%s$" % a for a in "xyz"])
         if template.kind == "3d+d":
-            _disturbance_panels([ax["dx"], ax["dy"], ax["dz"]], log)
+            _disturbance_panels(ax["d"], ax["d_error"], log)
     for a in ax.values():
         if a.name != "3d":
             a.relim()
@@ -632,21 +774,25 @@ def run_figure(result, reuse=False, pyplot=False):
     template.title.set_text(title_lines(run))
     if log.diverged:
         template.footer.set_text(log.diverged)
-        template.footer.set_color("crimson")
+        template.footer.set_color(MARK_COLOR)
     else:
         template.footer.set_text(_metrics_line(result))
         template.footer.set_color("black")
     return template.fig
 
 
-def title_lines(run, width=110, omit=()):
-    """:func:`figure_title` on lines of at most ``width`` characters, broken only between
-    its phrases (never inside 'gains K_P=6 K_D=4 ...' or a vector)."""
+def _visible_length(text):
+    return len(plain(text))
+
+
+def title_lines(run, width=TITLE_CHARACTERS, omit=()):
+    """:func:`figure_title` on lines of at most ``width`` characters as a reader sees
+    them, broken only between its phrases (never inside 'gains K_P = 6 ...' or a vector)."""
     head, words = _title_parts(run, omit)
     lines, line = [], head
     for i, word in enumerate(words):
         piece = word + ("," if i < len(words) - 1 else "")
-        if len(line) + 1 + len(piece) > width and line != head:
+        if _visible_length(line) + 1 + _visible_length(piece) > width and line != head:
             lines.append(line)
             line = piece
         else:
@@ -658,28 +804,53 @@ def figure_path(run, directory=FIGURE_DIR):
     return Path(directory) / file_name(run)
 
 
-def file_name(run, suffix=""):
+def file_name(run, suffix="", ext="png"):
     """``<2d|3d>_q<N>_<variant><suffix>.png``: the name of a run's files (figures, heat
     maps, meshcat snapshots), the same however the run was selected."""
-    return f"{run.vehicle}_q{run.question}_{run.variant}{suffix}.png"
+    return f"{run.vehicle}_q{run.question}_{run.variant}{suffix}.{ext}"
 
 
-def save(fig, path, close=False):
-    """Write ``fig`` as PNG atomically (a failure leaves the old file or none), drawing it
-    once; close it when asked or when no window can show it."""
+FORMATS = ("png", "pdf", "svg")
+
+
+@dataclass(frozen=True)
+class Output:
+    """How figures are written: the formats (the same figure in each) and the PNG dpi."""
+    formats: tuple = ("png",)
+    dpi: float = DPI
+
+
+def save(fig, path, close=False, output=Output()):
+    """Write ``fig`` in each format of ``output`` (``path`` with that suffix) atomically
+    (a failure leaves the old file or none); close it when asked or when no window can
+    show it. Returns the path of the first format."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=DPI, pil_kwargs={"compress_level": PNG_LEVEL})
+    written = []
+    for ext in output.formats:
+        target = path.with_suffix("." + ext)
+        kwargs = ({"dpi": output.dpi, "pil_kwargs": {"compress_level": PNG_LEVEL}}
+                  if ext == "png" else {"metadata": {"Date": None}} if ext == "pdf" else
+                  {"metadata": {"Date": None}})
+        with atomic_path(target) as tmp:
+            fig.savefig(tmp, format=ext, **kwargs)
+        written.append(target)
     if (close or matplotlib.get_backend().lower() == "agg") and "matplotlib.pyplot" in sys.modules:
         _pyplot().close(fig)          # a no-op for a figure pyplot does not manage
-    return path
+    return written[0]
 
 
-def plot_run(result, directory=FIGURE_DIR, show=False):
-    """Draw and save the figure of one Result; return the PNG path. Without ``show`` the
-    figure of the previous run of the same kind is reused (and stays this process's)."""
-    return save(run_figure(result, reuse=not show, pyplot=show), figure_path(result.run, directory))
+def plot_run(result, directory=FIGURE_DIR, show=False, output=Output()):
+    """Draw and save the figure of one Result; return the path of its first format.
+    Without ``show`` the figure of the previous run of the same kind is reused."""
+    return save(run_figure(result, reuse=not show, pyplot=show),
+                figure_path(result.run, directory), output=output)
+
+
+def plot_compare(results, directory=FIGURE_DIR, output=Output()):
+    """Draw and save a question's comparison figure (:mod:`.compare`); return its path."""
+    from . import compare
+    return compare.plot(results, directory, output)
 
 
 def show():
@@ -706,18 +877,21 @@ def prepare(runs):
 class Drawer:
     """Draws and saves the figures of a question's runs, in worker processes while the
     main process simulates the next run (Linux, several runs, more than one core), else
-    in this process when :meth:`paths` is asked (after the table is printed).
+    in this process when :meth:`paths` is asked (after the table is printed); then the
+    question's comparison figure (``compare``, with two runs or more).
 
     Use as a context manager: the workers are stopped on leaving it, also on an error.
     """
 
-    def __init__(self, runs, directory=FIGURE_DIR, show=False, workers=None):
+    def __init__(self, runs, directory=FIGURE_DIR, show=False, workers=None, output=Output(),
+                 compare=True):
         cores = os.cpu_count() or 1
         show = show and display_available()
         if workers is None:
             workers = min(2, cores) if (len(runs) > 1 and not show and cores > 1
                                          and sys.platform.startswith("linux")) else 0
         self.directory, self.show, self.pending, self.pool = directory, show, [], None
+        self.output, self.compare, self.results = output, compare and len(runs) > 1, []
         if workers:
             import concurrent.futures
             import multiprocessing
@@ -726,16 +900,26 @@ class Drawer:
                 workers, multiprocessing.get_context("fork"), initializer=_quiet_worker)
 
     def submit(self, result):
+        self.results.append(result)
         if self.pool is None:
             self.pending.append(result)
         else:
-            self.pending.append(self.pool.submit(plot_run, result, self.directory))
+            self.pending.append(self.pool.submit(plot_run, result, self.directory, False,
+                                                 self.output))
 
     def paths(self):
-        """The PNG paths in the order the results were submitted (waits for the workers)."""
+        """The paths in the order the results were submitted, then the comparison
+        figure's (waits for the workers)."""
+        compare = None
+        if self.compare and self.pool is not None:       # drawn by a worker meanwhile
+            compare = self.pool.submit(plot_compare, self.results, self.directory, self.output)
         if self.pool is None:
-            return [plot_run(r, self.directory, self.show) for r in self.pending]
-        return [future.result() for future in self.pending]
+            paths = [plot_run(r, self.directory, self.show, self.output) for r in self.pending]
+            if self.compare:
+                paths.append(plot_compare(self.results, self.directory, self.output))
+            return paths
+        return [future.result() for future in self.pending] + (
+            [compare.result()] if compare is not None else [])
 
     def __enter__(self):
         return self
