@@ -7,11 +7,13 @@ option that carried it (one line on stderr, exit status 2). Then one job of
 """
 import argparse
 import sys
+import textwrap
 
 from . import experiments as ex
 from . import files, jobs, runs, sweep
 from .jobs import EXIT_DIVERGED, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE  # noqa: F401
 from .jobs import OneLineParser
+from .tables import terminal_width
 from ..validation import InvalidValue, number
 
 #: The option that carries each value the model may refuse.
@@ -42,15 +44,46 @@ def flag(dest):
                    "A_s": "As", "lpf_alpha": "lpf-alpha"}.get(dest, dest)
 
 
+def _dpi(text):
+    value = _number(text)
+    if not 20 <= value <= 1200:
+        raise argparse.ArgumentTypeError(f"expected dots per inch in [20, 1200], got {text!r}")
+    return value
+
+
+def _scale(text):
+    value = _number(text)
+    if not 0.5 <= value <= 4:
+        raise argparse.ArgumentTypeError(f"expected a factor in [0.5, 4], got {text!r}")
+    return value
+
+
+class _Help(argparse.RawDescriptionHelpFormatter):
+    """argparse's help at the terminal's width (at most 120 columns)."""
+    def __init__(self, prog):
+        super().__init__(prog, width=terminal_width(), max_help_position=32)
+
+
+def _paragraphs(*texts, indent=""):
+    """Each text wrapped to the terminal's width (argparse keeps a raw description)."""
+    width = terminal_width() - 2
+    return "\n".join(textwrap.fill(t, width, initial_indent=indent,
+                                   subsequent_indent=indent + ("    " if indent else "")) for t in texts)
+
+
 def build_parser(vehicle):
     questions = ex.QUESTIONS[vehicle]
     parser = OneLineParser(
-        prog=ex.SCRIPT[vehicle], formatter_class=argparse.RawDescriptionHelpFormatter,
-        description=("Run one question of the assignment. Without variant options a question "
-                     "runs all of its experiments and prints one table.\n\nquestions:\n"
-                     + "\n".join(f"  {q}  {text}" for q, (text, _) in questions.items())),
-        epilog=("Exit status: 0 all runs finished, 1 a run could not be made, 2 a command-line "
-                "mistake, 3 a run diverged, 130 interrupted.\nFigures are saved under figures/."))
+        prog=ex.SCRIPT[vehicle], formatter_class=_Help,
+        description=(_paragraphs("Run one question of the assignment. Without variant options "
+                                 "a question runs all of its experiments and prints one table.")
+                     + "\n\nquestions:\n"
+                     + _paragraphs(*(f"{q}  {text}" for q, (text, _) in questions.items()),
+                                   indent="  ")),
+        epilog=_paragraphs("Exit status: 0 all runs finished, 1 a run could not be made, 2 a "
+                           "command-line mistake, 3 a run diverged, 130 interrupted.",
+                           "Figures are saved under figures/: one per run and one comparison "
+                           "per question (<2d|3d>_q<N>_compare)."))
     parser.add_argument("question", type=_integer(min(questions), max(questions)),
                         help="question number (%s)" % ", ".join(map(str, questions)))
     variant = parser.add_argument_group("variant options (select one run of a question)")
@@ -69,6 +102,10 @@ def build_parser(vehicle):
     add("--no-noise", action="store_true", help="process noise off (sigma_t = sigma_r = 0)")
     add("--no-plot", action="store_true", help="do not draw or save figures")
     add("--show", action="store_true", help="also open the figures in a window (with a display)")
+    add("--format", nargs="+", choices=("png", "pdf", "svg"), default=None, dest="formats",
+        metavar="EXT", help="figure formats, several allowed: png, pdf, svg (default png); "
+        "figures are drawn for a 6.5 in column")
+    add("--dpi", type=_dpi, default=None, help="PNG resolution in dots per inch (default 200)")
     add("--json", metavar="PATH", help="write every run's question, variant, params and metrics")
     add("--no-vis", action="store_true", help="no meshcat animation")
     add("--no-wait", action="store_true", help="send the animation and return at once")
@@ -82,6 +119,8 @@ def build_parser(vehicle):
         help="what the sweep compares (default: rise_time for setpoints, rmse for trajectories)")
     add("--snapshots", nargs="+", type=_number, metavar="T",
         help="PNG screenshots of the animation at these simulated times (s), under figures/")
+    add("--snapshot-scale", type=_scale, default=2.0, metavar="K",
+        help="snapshot resolution: K x 960 x 720 px, lines and text scaled alike (default 2)")
     return parser
 
 
@@ -161,7 +200,9 @@ def main(vehicle, argv=None):
     todo = translate(parser, vehicle, args)
     outputs = jobs.Outputs(json=args.json, plot=not args.no_plot, show=args.show,
                            vis=not args.no_vis, html=args.html,
-                           snapshots=tuple(args.snapshots or ()), wait=not args.no_wait)
+                           snapshots=tuple(args.snapshots or ()), wait=not args.no_wait,
+                           formats=tuple(dict.fromkeys(args.formats or ("png",))),
+                           dpi=args.dpi, scale=args.snapshot_scale)
     noise, script = not args.no_noise, ex.SCRIPT[vehicle]
     if outputs.plot:
         from . import plotting

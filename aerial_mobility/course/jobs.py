@@ -15,7 +15,6 @@ import json
 import math
 import re
 import sys
-import textwrap
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +22,7 @@ from pathlib import Path
 from . import experiments as ex
 from . import files
 from .files import atomic_write
-from .tables import TERMINAL_WIDTH, table, terminal_table
+from .tables import UNITS, table, terminal_table, wrap
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
@@ -49,6 +48,9 @@ class Outputs:
     html: str = None              # path of the offline HTML export, or None
     snapshots: tuple = ()         # simulated times (s) of PNG screenshots
     wait: bool = True             # keep the viewer up until Enter
+    formats: tuple = ("png",)     # figure formats: png, pdf, svg (the same figure in each)
+    dpi: float = None             # PNG resolution (dots per inch; None: plotting.DPI)
+    scale: float = 1.0            # snapshot resolution: x 960 x 720 px
 
 
 #: Memory estimates: a single run's log per step (state, forces, reference, figures),
@@ -93,7 +95,24 @@ def _figures(runs, outputs):
     if not outputs.plot:
         return contextlib.nullcontext()
     from . import plotting
-    return plotting.Drawer(runs, show=outputs.show)
+    return plotting.Drawer(runs, show=outputs.show, output=figure_output(outputs))
+
+
+def figure_output(outputs):
+    """The :class:`~aerial_mobility.course.plotting.Output` of ``outputs`` (formats, dpi)."""
+    from . import plotting
+    return plotting.Output(tuple(outputs.formats), outputs.dpi or plotting.DPI)
+
+
+def file_list(head, paths):
+    """``'figures (png, pdf) in figures/: a, b, c'``: the files' names once, their folder
+    and formats once, wrapped to the terminal."""
+    paths = [Path(p) for p in paths]
+    folders = sorted({str(p.parent) for p in paths})
+    stems = list(dict.fromkeys(p.stem for p in paths))
+    exts = list(dict.fromkeys(p.suffix[1:] for p in paths))
+    where = folders[0] + "/" if len(folders) == 1 else ", ".join(f + "/" for f in folders)
+    return wrap(f"{head} ({', '.join(exts)}) in {where}: {', '.join(stems)}")
 
 
 def _simulate(runs, seed, noise, drawer):
@@ -136,10 +155,10 @@ def _finish(vehicle, question, summaries, results, how, outputs, out, err, drawe
     for s in summaries:
         if s.diverged or s.n_diverged:
             detail = s.diverged if s.n_seeds == 1 else f"{s.n_diverged} of {s.n_seeds} seeds diverged"
-            print(f"{script}: run {s.run.variant}: {detail}", file=err)
+            print(wrap(f"{script}: run {s.run.variant}: {detail}"), file=err)
     title = ex.QUESTIONS[vehicle][question][0]
-    print(textwrap.fill(f"{script} question {question}: {title} ({how})", TERMINAL_WIDTH) + "\n",
-          file=out)
+    print(wrap(f"{script} question {question}: {title} ({how})", indent=""), file=out)
+    print(wrap(UNITS) + "\n", file=out)
     print(terminal_table(*table(summaries, vehicle)), file=out, flush=True)
     if outputs.json:
         write_json(outputs.json, summaries)
@@ -147,14 +166,16 @@ def _finish(vehicle, question, summaries, results, how, outputs, out, err, drawe
     if drawer is not None:
         from . import plotting
         paths = drawer.paths()
-        print(f"\nfigures: {', '.join(str(p) for p in paths)}", file=out, flush=True)
+        print("\n" + file_list("figures", [p.with_suffix("." + ext) for p in paths
+                                            for ext in drawer.output.formats]),
+              file=out, flush=True)
         if outputs.show and plotting.display_available():
             plotting.show()
     shown = True
     if outputs.vis:
         from . import visualize
         shown = visualize.present(results, html=outputs.html, snapshots=outputs.snapshots,
-                                  wait=outputs.wait, out=out, err=err)
+                                  wait=outputs.wait, out=out, err=err, scale=outputs.scale)
     if any(s.diverged or s.n_diverged for s in summaries):
         return EXIT_DIVERGED
     return EXIT_OK if shown else EXIT_FAILED
@@ -180,7 +201,9 @@ def run_sweep(vehicle, question, run, axes, n_seeds, seed, noise, metric, output
               file=err)
     if outputs.plot:
         from . import plotting
-        print(f"heat map: {plotting.plot_sweep(result, run, show=outputs.show)}", file=out)
+        path = plotting.plot_sweep(result, run, show=outputs.show, output=figure_output(outputs))
+        print(file_list("heat map", [path.with_suffix("." + ext) for ext in outputs.formats]),
+              file=out)
         if outputs.show and plotting.display_available():
             plotting.show()
     if outputs.json:                 # one entry per cell, like the runs of a question

@@ -951,7 +951,8 @@ def sweep_figure(result, run, show=False):
     metric_words = {"rmse": "RMSE", "rise_time": "rise time", "overshoot": "max overshoot"}[
         result.metric]
     unit = {"rmse": "m", "rise_time": "s", "overshoot": "%"}[result.metric]
-    fig = _new_figure(8, 6.6, pyplot=show, layout="constrained")
+    _apply_fonts()
+    fig = _new_figure(FIG_WIDTH, 5.6, pyplot=show, layout="constrained")
     ax = fig.add_subplot()
     best = result.best()
     n = result.n_seeds
@@ -978,14 +979,14 @@ def sweep_figure(result, run, show=False):
             ax.add_patch(Rectangle((eb[j], ea[i]), eb[j + 1] - eb[j], ea[i + 1] - ea[i],
                                    fill=False, hatch="///", edgecolor="crimson", lw=0.0))
             ax.text(b.values[j], a.values[i], f"{result.diverged[i, j]}/{n}", ha="center",
-                    va="center", fontsize="small", color="white",
+                    va="center", fontsize=FONT["legend"], color="white",
                     bbox=dict(boxstyle="round,pad=0.15", fc="crimson", ec="none", alpha=0.8))
         if result.diverged.any():
             handles.append(Patch(fill=False, hatch="///", edgecolor="crimson",
                                  label=f"k/{n}: k of {n} seeds diverged (blank: all; the mean is "
                                        "over the others)"))
         if best is not None:
-            ax.plot(b.values[best[1]], a.values[best[0]], "*", color="red", markersize=16,
+            ax.plot(b.values[best[1]], a.values[best[0]], "*", color="red", markersize=12,
                     markeredgecolor="white")
             handles.append(Line2D([], [], marker="*", color="red", markeredgecolor="white",
                                   linestyle="none", markersize=14,
@@ -1004,18 +1005,18 @@ def sweep_figure(result, run, show=False):
             y = result.mean[i] if np.isfinite(result.mean[i]) else np.nanmin(result.mean)
             ax.annotate(f"{result.diverged[i]}/{n} diverged", (a.values[i], y),
                         textcoords="offset points", xytext=(0, 10), ha="center",
-                        fontsize="x-small", color="crimson")
+                        fontsize=FONT["legend"], color="crimson")
         if best is not None:
             (k,) = best
-            ax.plot(a.values[k], result.mean[k], "*", color="red", markersize=16)
+            ax.plot(a.values[k], result.mean[k], "*", color="red", markersize=12)
             handles.append(Line2D([], [], marker="*", color="red", linestyle="none",
                                   markersize=14, label=f"best: {a.name} = {a.values[k]:.3g}: "
                                                        f"{metric_words} {result.mean[k]:.3g} {unit}"))
     if handles:
-        fig.legend(handles=handles, loc="outside lower center", fontsize="small", frameon=False)
-    title = (title_lines(run, 80, omit=names) + f"\nsweep of {' × '.join(names)}: mean {metric_words} "
+        fig.legend(handles=handles, loc="outside lower center", fontsize=FONT["legend"], frameon=False)
+    title = (title_lines(run, 90, omit=names) + f"\nsweep of {' × '.join(names)}: mean {metric_words} "
              f"over {n} seed{'s' if n > 1 else ''} per cell")
-    ax.set_title(title, fontsize="medium")
+    ax.set_title(title, fontsize=FONT["label"])
     return fig
 
 
@@ -1029,8 +1030,8 @@ def sweep_path(result, run, directory=FIGURE_DIR):
     return Path(directory) / file_name(run, f"_sweep_{names}_{result.metric}")
 
 
-def plot_sweep(result, run, directory=FIGURE_DIR, show=False):
-    """Draw and save a sweep's heat map or curve; return the PNG path."""
+def plot_sweep(result, run, directory=FIGURE_DIR, show=False, output=Output()):
+    """Draw and save a sweep's heat map or curve; return the path of its first format."""
     show = show and display_available()
     return save(sweep_figure(result, run, show), sweep_path(result, run, directory),
-                close=not show)
+                close=not show, output=output)

@@ -1,27 +1,55 @@
 """The result tables: one row per run (variant, the parameters that differ, metrics),
 as aligned text for the terminal and as Markdown for the report.
 
-The terminal table is cut into blocks of columns that fit 120 characters
-(:func:`terminal_table`). A row shows a metric as a number, as ``mean ± std`` over
-seeds, or as '—' where it does not apply (an axis without a step) or the run diverged.
+The terminal table is cut into blocks of columns that fit the terminal (at most 120
+characters, :func:`terminal_table`). A row shows a metric as a number, as
+``mean ± std`` over seeds, or as '—' where it does not apply (an axis without a step,
+a parameter the run does not have) or the run diverged. Each column has one precision
+rule (fixed decimals: :data:`DECIMALS`) and its unit in the header; both vehicles use
+the same unit for a kind of quantity (:data:`UNITS`, printed above the table).
 """
-import math
+import shutil
+import textwrap
 
 from .runs import AXES, param_text
 
+#: One unit per kind of quantity, for both vehicles (the line above every table).
+UNITS = "units: m, s, rad, rad/s, N; gains K_P, K_Ptau 1/s², K_D, K_Dtau 1/s, K_I 1/s³, A_s 1/s"
+
 # the peak attitude (A-3's Q weights; how far the 3D vehicle tilts): key, header, scale
 PEAKS = {"2d": (("theta", "peak |theta| (rad)", 1.0), ("omega", "peak |omega| (rad/s)", 1.0)),
-         "3d": (("tilt", "peak tilt (deg)", 180.0 / math.pi),)}
+         "3d": (("tilt", "peak tilt (rad)", 1.0),)}
+
+#: Decimals per metric column (one rule per column).
+DECIMALS = {"rise": 2, "overshoot": 1, "rmse": 4, "energy": 4, "saturated": 1, "peak": 3}
+
+#: The headers of the parameter columns, with their units.
+PARAM_HEADERS = {"setpoint": "setpoint (m)", "gains": "gains (1/s², 1/s, 1/s², 1/s)",
+                 "theta0": "theta0 (rad)", "T": "T (s)", "total_time": "total_time (s)",
+                 "K_I": "K_I (1/s³)", "A_s": "A_s (1/s)", "lpf_alpha": "lpf_alpha (-)",
+                 "Q": "Q diagonal (-)", "R": "R diagonal (-)", "K_P": "K_P (1/s²)",
+                 "K_D": "K_D (1/s)", "K_Ptau": "K_Ptau (1/s²)", "K_Dtau": "K_Dtau (1/s)"}
 
 
-def _cell(mean, std=None, fmt="{:.3g}", scale=1.0):
+def terminal_width():
+    """The columns the scripts' lines may use: the terminal's, at most 120."""
+    return max(40, min(TERMINAL_WIDTH, shutil.get_terminal_size((TERMINAL_WIDTH, 24)).columns))
+
+
+def wrap(text, width=None, indent="  "):
+    """``text`` on lines of at most ``width`` (:func:`terminal_width`) characters, the
+    continuation lines indented; a long path is broken only at its separators."""
+    return textwrap.fill(text, width or terminal_width(), subsequent_indent=indent,
+                         break_on_hyphens=False, break_long_words=True)
+
+
+def _cell(mean, std=None, decimals=3, scale=1.0):
     if mean is None:
         return "—"
-    text = fmt.format(mean * scale)
+    text = f"{mean * scale:.{decimals}f}"
     if std is None:
         return text
-    std_fmt = fmt if fmt.endswith("f}") else "{:.2g}"     # fixed decimals, else 2 digits
-    return f"{text} ± {std_fmt.format(std * scale)}"
+    return f"{text} ± {std * scale:.{decimals}f}"
 
 
 def table(summaries, vehicle):
@@ -30,13 +58,14 @@ def table(summaries, vehicle):
     keys = []
     for s in summaries:
         keys += [k for k in s.run.params if k not in keys]
-    text = lambda s, k: param_text(s.run.params[k]) if k in s.run.params else ""
+    text = lambda s, k: param_text(s.run.params[k]) if k in s.run.params else "—"
     differing = [k for k in keys
                  if len({text(s, k) for s in summaries}) > 1 or len(summaries) == 1]
     seeds = any(s.n_seeds > 1 for s in summaries)
-    header = (["variant"] + differing + [f"rise {a} (s)" for a in axes]
+    header = (["variant"] + [PARAM_HEADERS.get(k, k) for k in differing]
+              + [f"rise {a} (s)" for a in axes]
               + [f"overshoot {a} (%)" for a in axes] + [f"RMSE {a} (m)" for a in axes]
-              + ["RMSE (m)", "energy (N^2)", "saturated (%)"]
+              + ["RMSE (m)", "energy (N²)", "saturated (%)"]
               + [label for _, label, _ in PEAKS[vehicle]]
               + (["seeds (diverged)"] if seeds else []))
     rows = []
@@ -46,15 +75,16 @@ def table(summaries, vehicle):
         get = lambda d, group, axis: (d.get(group) or {}).get(axis)
         row = [s.run.variant + (" (DIVERGED)" if s.diverged else "")]
         row += [text(s, k) for k in differing]
-        row += [_cell(get(m, "rise_time", a), get(sd, "rise_time", a)) for a in axes]
-        row += [_cell(get(m, "overshoot_pct", a), get(sd, "overshoot_pct", a), "{:.1f}")
+        row += [_cell(get(m, "rise_time", a), get(sd, "rise_time", a), DECIMALS["rise"])
                 for a in axes]
-        row += [_cell(get(m, "rmse", a), get(sd, "rmse", a), "{:.4f}") for a in axes]
-        row += [_cell(get(m, "rmse", "combined"), get(sd, "rmse", "combined"), "{:.4f}"),
-                _cell(m.get("energy"), sd.get("energy"), "{:.4g}"),
-                _cell(m.get("saturation"), sd.get("saturation"), "{:.1f}", 100.0)]
-        row += [_cell(get(m, "peak_attitude", key), get(sd, "peak_attitude", key), "{:.3g}", scale)
-                for key, _, scale in PEAKS[vehicle]]
+        row += [_cell(get(m, "overshoot_pct", a), get(sd, "overshoot_pct", a),
+                      DECIMALS["overshoot"]) for a in axes]
+        row += [_cell(get(m, "rmse", a), get(sd, "rmse", a), DECIMALS["rmse"]) for a in axes]
+        row += [_cell(get(m, "rmse", "combined"), get(sd, "rmse", "combined"), DECIMALS["rmse"]),
+                _cell(m.get("energy"), sd.get("energy"), DECIMALS["energy"]),
+                _cell(m.get("saturation"), sd.get("saturation"), DECIMALS["saturated"], 100.0)]
+        row += [_cell(get(m, "peak_attitude", key), get(sd, "peak_attitude", key),
+                      DECIMALS["peak"], scale) for key, _, scale in PEAKS[vehicle]]
         if seeds:
             row.append(f"{s.n_seeds} ({s.n_diverged})")
         rows.append(row)
@@ -70,9 +100,11 @@ def text_table(header, rows):
 TERMINAL_WIDTH = 120      # characters: the terminal table is split into blocks that fit
 
 
-def terminal_table(header, rows, width=TERMINAL_WIDTH):
-    """:func:`text_table` in blocks of columns at most ``width`` characters wide, each
-    block led by the first column (the variant); JSON and the report keep one table."""
+def terminal_table(header, rows, width=None):
+    """:func:`text_table` in blocks of columns at most ``width`` characters wide (default
+    :func:`terminal_width`), each block led by the first column (the variant); JSON and
+    the report keep one table."""
+    width = width or terminal_width()
     widths = [max(len(str(x)) for x in col) for col in zip(header, *rows)]
     blocks, block, used = [], [], widths[0]
     for j in range(1, len(header)):

@@ -48,10 +48,11 @@ import numpy as np
 from ..math_utils import quat_to_R
 from .files import atomic_path, atomic_write
 from .plotting import FIGURE_DIR
+from .style import PALETTE, run_color_int, run_label
+from .tables import wrap
 
 ARM = 0.0325                          # arm offset of the model (m), as the vehicles'
-COLORS = (0xff6a00, 0x1f77b4, 0x2ca02c, 0x9467bd, 0x8c564b, 0xe377c2, 0x17becf,
-          0xbcbd22, 0x000000, 0xd62728)
+COLORS = tuple(run_color_int(i) for i in range(len(PALETTE)))   # the figures' run colours
 FRAME_STRIDE = 1                      # one animation keyframe per simulation step (100 fps)
 CHROMIUM_CANDIDATES = ("chromium", "chromium-browser", "google-chrome")
 
@@ -291,7 +292,7 @@ def add_vehicle(vis, color):
     import meshcat.geometry as g
     import meshcat.transformations as tf
     body = g.MeshLambertMaterial(color=color)
-    dark = g.MeshLambertMaterial(color=0x333333)
+    dark = body                        # the whole vehicle in its run's colour
     rotor = g.MeshLambertMaterial(color=0x555555, opacity=0.6, transparent=True)
     vis["body"].set_object(g.Box([0.6 * ARM, 0.6 * ARM, 0.25 * ARM]), body)
     for i, (x, y) in enumerate(((ARM, -ARM), (-ARM, -ARM), (-ARM, ARM), (ARM, ARM))):
@@ -363,6 +364,7 @@ GRID_BEHIND = 0.01                    # 2D: the grid lies just behind the vehicl
 BACKGROUND = [1.0, 1.0, 1.0]          # white: the grid and the key read as on paper
 KEY_FONT = 10                         # pt (1 pt = 1.39 px of the 960 x 720 frame)
 KEY_ROWS = 4                          # the key's entries fill columns of at most 4
+VEHICLE_NOTE = "vehicle: a symbol, not to scale (real: 9 cm across)"
 TIME_LABEL_PX = 30                    # height of the snapshot's time label (px)
 DISCRETE = 2300                       # three.js InterpolateDiscrete: a key holds until the next
 
@@ -466,6 +468,8 @@ def key_image(labels, colors, dpi=200):
     from matplotlib.lines import Line2D
     frame_dpi = 100                                  # 1 inch = 100 px of the frame
     handles = [Line2D([], [], color=f"#{c:06x}", lw=4) for c in colors]
+    handles.append(Line2D([], [], color="none"))
+    labels = list(labels) + [VEHICLE_NOTE]
     ncol = -(-len(labels) // KEY_ROWS)
     while True:
         fig = Figure(figsize=(FRAME_SIZE[0] / frame_dpi, FRAME_SIZE[1] / frame_dpi),
@@ -560,7 +564,7 @@ def build_scene(vis, results):
     vis["/Axes"].set_property("visible", False)
     add_camera(vis, planar)
     colors = [COLORS[i % len(COLORS)] for i in range(len(results))]
-    key_height = add_key(vis, [r.run.variant for r in results], colors)
+    key_height = add_key(vis, [run_label(r.run) for r in results], colors)
     for result, color in zip(results, colors):
         log, run_vis = result.log, vis["runs"][result.run.variant]
         add_vehicle(run_vis["quad"], color)
@@ -654,8 +658,9 @@ SEEK_SCRIPT = """
 </body>"""
 
 
-def snapshot(html, time, path, chromium=None, size=FRAME_SIZE, timeout=90):
-    """Render ``html`` at simulated ``time`` (s) to the PNG ``path`` with headless Chromium."""
+def snapshot(html, time, path, chromium=None, size=FRAME_SIZE, timeout=90, scale=1.0):
+    """Render ``html`` at simulated ``time`` (s) to the PNG ``path`` with headless Chromium,
+    ``scale`` x ``size`` pixels (lines, text and the key scaled alike)."""
     chromium = chromium or find_chromium()
     if chromium is None:
         raise FileNotFoundError("no Chromium found: install the Debian package 'chromium' "
@@ -671,6 +676,7 @@ def snapshot(html, time, path, chromium=None, size=FRAME_SIZE, timeout=90):
                "--disable-gpu", "--disable-background-networking", "--no-first-run",
                "--disable-component-update", "--disable-sync", "--hide-scrollbars",
                f"--user-data-dir={tmp}/profile", f"--window-size={size[0]},{size[1]}",
+               f"--force-device-scale-factor={scale:g}",
                "--virtual-time-budget=3000", f"--screenshot={shot}", page_file.as_uri()]
         returncode, stderr = _run_chromium(cmd, timeout, tmp)
         if shot.stat().st_size == 0:          # atomic_path made it empty; Chromium wrote nothing
@@ -729,7 +735,7 @@ def snapshot_paths(results, times, directory=FIGURE_DIR):
 
 
 # ---------------------------------------------------------------- front end
-def present(results, html=None, snapshots=(), wait=True, out=None, err=None):
+def present(results, html=None, snapshots=(), wait=True, out=None, err=None, scale=1.0):
     """Animate ``results`` in meshcat; optionally export HTML and take snapshots.
 
     Parameters
@@ -756,31 +762,32 @@ def present(results, html=None, snapshots=(), wait=True, out=None, err=None):
         return True
     try:
         with session() as vis:
-            return _present(vis, shown, html, tuple(snapshots), wait, out, err)
+            return _present(vis, shown, html, tuple(snapshots), wait, out, err, scale)
     except VisualizerUnavailable as exc:
-        print(f"meshcat {exc.what} ({exc}); continuing without animation", file=err)
+        print(wrap(f"meshcat {exc.what} ({exc}); continuing without animation"), file=err)
         return not (html or snapshots)
 
 
-def _present(vis, results, html_path, snapshots, wait, out, err):
+def _present(vis, results, html_path, snapshots, wait, out, err, scale=1.0):
     duration = build_scene(vis, results)
-    print(f"\nmeshcat: open {vis.url()} to watch the animation ({duration:.1f} s at real "
-          "time; replay with 'reset' and 'play' under Animations; each run can be hidden "
-          "under Scene > runs)", file=out)
+    print("\n" + wrap(f"meshcat: open {vis.url()} to watch the animation ({duration:.1f} s "
+                      "at real time; replay with 'reset' and 'play' under Animations; each "
+                      "run can be hidden under Scene > runs)"), file=out)
     ok = True
     html = offline_html(vis) if (html_path or snapshots) else None
     if html_path:
         atomic_write(html_path, html)
-        print(f"meshcat: standalone HTML written to {html_path}", file=out)
+        print(wrap(f"meshcat: standalone HTML written to {html_path}"), file=out)
     if snapshots:
         try:
             paths = snapshot_paths(results, snapshots)
             paths[0].parent.mkdir(parents=True, exist_ok=True)
             for t, path in zip(snapshots, paths):
-                snapshot(html, t, path)
-            print("meshcat: snapshots " + ", ".join(str(p) for p in paths), file=out)
+                snapshot(html, t, path, scale=scale)
+            from .jobs import file_list
+            print(file_list("meshcat: snapshots", paths), file=out)
         except (FileNotFoundError, RuntimeError, subprocess.TimeoutExpired) as exc:
-            print(f"--snapshots failed: {exc}", file=err)
+            print(wrap(f"--snapshots failed: {exc}"), file=err)
             ok = False
     if wait:
         wait_for_enter(out)
