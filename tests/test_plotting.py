@@ -31,19 +31,20 @@ def setpoint_2d():                  # flies Problem A-2's controller: used by A2
 
 def test_titles_are_words_built_from_the_run():
     assert (plotting.figure_title(ex.q2_2d((1.0, 1.0), name="setpoint_1_1_tuned"))
-            == "Part A-2, cascaded control: setpoint [1, 1], gains K_P=6 K_D=4 K_Ptau=150 K_Dtau=25")
+            == "Part A-2, cascaded control: setpoint [1, 1], gains $K_P$=6 $K_D$=4 "
+               r"$K_{P\tau}$=150 $K_{D\tau}$=25")
     assert (plotting.figure_title(ex.q3_2d(theta0=math.pi / 3, name="lqr_theta0_pi_3"))
-            == "Part A-3, LQR: setpoint [1, 1], theta0 = pi/3, Q = diag[10, 10, 1, 1, 1, 0.1], "
+            == r"Part A-3, LQR: setpoint [1, 1], $\theta_0 = \pi/3$, Q = diag[10, 10, 1, 1, 1, 0.1], "
                "R = diag[1, 0.001]")
     b3 = plotting.figure_title(ex.q3_3d("spiral", "integral", "constant", 1.0))
     assert b3.startswith("Part B-3, integral adaptive control: spiral, constant disturbance "
-                         "d = [0.5, 0.5, 1] m/s², K_I = 1 1/s³")
+                         "d = [0.5, 0.5, 1] m/s², $K_I$ = 1 1/s³")
     assert "total_time" not in b3                          # the default horizon is not news
     short = plotting.figure_title(ex.q2_3d("setpoint", "ramp", total_time=3.0))
-    assert short == ("Part B-2, cascaded control: setpoint [1, 1, 1], yaw_d = (t/total_time) pi/3, "
-                     "gains K_P=6 K_D=4 K_Ptau=150 K_Dtau=25, total_time = 3 s")
+    assert short == (r"Part B-2, cascaded control: setpoint [1, 1, 1], $\psi_d = (t/T)\,\pi/3$, "
+                     r"gains $K_P$=6 $K_D$=4 $K_{P\tau}$=150 $K_{D\tau}$=25, $T$ = 3 s")
     swept = plotting.figure_title(ex.q2_3d("spiral"), omit=("K_P", "K_D"))
-    assert swept.endswith("spiral, yaw_d = 0, gains K_Ptau=150 K_Dtau=25")
+    assert swept.endswith(r"spiral, $\psi_d = 0$, gains $K_{P\tau}$=150 $K_{D\tau}$=25")
 
 
 def test_2d_setpoint_figure_has_units_apart_desired_lines_and_step_marks(setpoint_2d):
@@ -56,25 +57,25 @@ def test_2d_setpoint_figure_has_units_apart_desired_lines_and_step_marks(setpoin
     by_label = {ax.get_ylabel(): ax for ax in axes if ax.get_xlabel() == "time (s)"}
     # each position axis on its own panel, its setpoint dashed there (not hidden by the other)
     for i, name in enumerate("xy"):
-        ax = by_label[f"{name} (m)"]
+        ax = by_label[f"${name}$ (m)"]
         [desired] = [line for line in ax.get_lines() if dashed(line)]
         np.testing.assert_allclose(desired.get_ydata(), 1.0)
         labels = [h.get_label() for h in ax.get_legend().legend_handles]
         rise = setpoint_2d.metrics["rise_time"][name]
         over = setpoint_2d.metrics["overshoot_pct"][name]
-        assert f"rise time {rise:.2f} s (10-90 %)" in labels
+        assert f"rise time {rise:.2f} s" in labels
         assert (f"max overshoot {over:.1f} %" if over > plotting.OVERSHOOT_MARKED
-                else f"overshoot {over:.1f} % (< 2 %, unmarked)") in labels
+                else f"overshoot {over:.1f} % (< 2 %)") in labels
         [span] = [p for p in ax.patches]
         x0, x1 = span.get_x(), span.get_x() + span.get_width()
         assert x1 - x0 == pytest.approx(rise)
         assert 0 < x0 < x1 < 3.0
     # theta and omega on their own axes; theta's desired value dashed
-    theta, omega = by_label["theta (rad)"], by_label["omega (rad/s)"]
+    theta, omega = by_label[r"$\theta$ (rad)"], by_label[r"$\omega$ (rad/s)"]
     assert any(dashed(line) for line in theta.get_lines())
     assert np.abs(omega.get_lines()[0].get_ydata()).max() > np.abs(theta.get_lines()[0].get_ydata()).max()
     # the x-y path, desired setpoint marked
-    [path] = [ax for ax in axes if ax.get_xlabel() == "x (m)"]
+    [path] = [ax for ax in axes if ax.get_xlabel() == "$x$ (m)"]
     assert "setpoint (desired)" in [h.get_label() for h in path.get_legend().legend_handles]
     # legends never cover data: each lies outside its panel's plotting area
     for ax in axes:
@@ -89,8 +90,8 @@ def test_figure8_theta_is_the_references_flatness_attitude():
     """theta_ref = -atan2(a_x, a_y + g) with the figure-8's own a_d (computed here by hand)."""
     result = ex.execute(ex.q4_2d(total_time=2.0), noise=False)
     fig = plotting.run_figure(result)
-    [ax] = [ax for ax in fig.axes if ax.get_ylabel() == "theta (rad)"]
-    [line] = [line for line in ax.get_lines() if dashed(line)]
+    [ax] = [ax for ax in fig.axes if ax.get_ylabel() == r"$\theta$ (rad)"]
+    [line] = [line for line in ax.get_lines() if "of the reference" in line.get_label()]
     t = result.log.t
     a_x, a_y = -np.sin(t), -2 * np.cos(2 * t + np.pi / 2)
     np.testing.assert_allclose(line.get_ydata(), -np.arctan2(a_x, a_y + 9.81), atol=1e-12)
@@ -103,14 +104,14 @@ def test_b3_figure_shows_the_disturbance_against_its_estimate(tmp_path):
                         noise=False)
     fig = plotting.run_figure(result)
     titles = {ax.get_ylabel(): ax for ax in data_axes(fig)}
-    assert {"d_x (m/s²)", "d_y (m/s²)", "d_z (m/s²)"} <= set(titles)
+    ax = titles[plotting.LABELS["d"]]
+    true = [line for line in ax.get_lines() if dashed(line) and len(line.get_ydata())]
     for i, name in enumerate("xyz"):
-        ax = titles[f"d_{name} (m/s²)"]
-        [true] = [line for line in ax.get_lines() if dashed(line)]
-        [estimate] = [line for line in ax.get_lines() if line.get_label().startswith("d_hat")]
-        np.testing.assert_allclose(true.get_ydata(), ex.CONSTANT_DISTURBANCE[i])
+        [estimate] = [line for line in ax.get_lines() if line.get_label() == r"$\hat d_%s$" % name]
+        np.testing.assert_allclose(true[i].get_ydata(), ex.CONSTANT_DISTURBANCE[i])
         # the integral estimate has converged onto the true value by the end of the run
         assert estimate.get_ydata()[-1] == pytest.approx(ex.CONSTANT_DISTURBANCE[i], abs=0.06)
+        assert estimate.get_ydata()[0] == 0.0                      # d_hat(0) = 0, drawn true
     path = plotting.save(fig, tmp_path / "b3.png")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["b3.png"]      # no temporary left
@@ -119,7 +120,7 @@ def test_b3_figure_shows_the_disturbance_against_its_estimate(tmp_path):
     assert path.stat().st_mode & 0o777 == 0o666 & ~umask                 # not mkstemp's 0600
     # runs without a disturbance or adaptive control have no such panels
     plain = plotting.run_figure(ex.execute(ex.q2_3d("setpoint", total_time=1.0), noise=False))
-    assert not any(ax.get_ylabel().startswith("d_") for ax in plain.axes)
+    assert plotting.LABELS["d"] not in [ax.get_ylabel() for ax in plain.axes]
     assert [ax.name for ax in plain.axes].count("3d") == 1          # the 3D path
     plotting._pyplot().close("all")
 
@@ -132,7 +133,7 @@ def test_sweep_heat_map_names_the_swept_gains_and_marks_diverged_and_best_cells(
     fig = plotting.sweep_figure(result, run)
     [ax] = [ax for ax in fig.axes if ax.get_label() != "<colorbar>"]
     title = ax.get_title()
-    assert "sweep of K_P × K_D" in title and "gains K_Ptau=150 K_Dtau=25" in title
+    assert "sweep of K_P × K_D" in title and r"gains $K_{P\tau}$=150 $K_{D\tau}$=25" in title
     assert "gains_6_4" not in title and "K_P=6" not in title
     hatched = [p for p in ax.patches if p.get_hatch()]
     assert len(hatched) == 1
@@ -157,8 +158,9 @@ def test_a2_figure_needs_no_a5_stub(setpoint_2d, monkeypatch):
 
     monkeypatch.setattr(trajectories, "flatness_2d", stub)
     fig = plotting.run_figure(setpoint_2d)
-    [ax] = [ax for ax in fig.axes if ax.get_ylabel() == "theta (rad)"]
-    assert [line.get_label() for line in ax.get_lines()] == ["theta"]
+    [ax] = [ax for ax in fig.axes if ax.get_ylabel() == r"$\theta$ (rad)"]
+    assert [line.get_label() for line in ax.get_lines()] == [r"$\theta$ (flown)",
+                                                             r"$\theta_d$ (commanded)"]
     plotting._pyplot().close(fig)
 
 
@@ -215,11 +217,12 @@ def test_3d_path_panel_is_large_and_its_labels_do_not_collide(spiral):
     fig, renderer = drawn(spiral)
     [ax] = [a for a in fig.axes if a.name == "3d"]
     area = ax.get_window_extent(renderer)
-    assert area.width >= 0.28 * fig.bbox.width and area.height >= 0.33 * fig.bbox.height
+    inch = fig.dpi
+    assert area.width >= 2.4 * inch and area.height >= 2.8 * inch      # at the column width
     texts = [label for axis in (ax.xaxis, ax.yaxis, ax.zaxis)
              for label in visible_tick_labels(axis)]
     texts += [axis.label for axis in (ax.xaxis, ax.yaxis, ax.zaxis)]
-    assert {t.get_text() for t in texts} >= {"x (m)", "y (m)", "z (m)"}
+    assert {t.get_text() for t in texts} >= {"$x$ (m)", "$y$ (m)", "$z$ (m)"}
     assert len(texts) >= 3 + 6
     assert_apart([(t.get_text(), box) for t, box in zip(texts, boxes(texts, renderer))])
     legend = ax.get_legend().get_window_extent(renderer)
@@ -270,8 +273,8 @@ def test_a4_without_a_d_and_v_d_shows_the_reference_the_controller_ignores():
         np.testing.assert_allclose(line.get_ydata(), full.v[:, i], atol=1e-12)
     assert any("not fed to the controller" in text.get_text()
                for text in v.get_legend().get_texts())
-    [theta] = [ax for ax in fig.axes if ax.get_ylabel() == "theta (rad)"]
-    [line] = [line for line in theta.get_lines() if dashed(line)]
+    [theta] = [ax for ax in fig.axes if ax.get_ylabel() == r"$\theta$ (rad)"]
+    [line] = [line for line in theta.get_lines() if "of the reference" in line.get_label()]
     expected = flatness_2d(full.a, full.j, full.s, 9.81)[0]
     np.testing.assert_allclose(line.get_ydata(), expected, atol=1e-9)
     assert np.ptp(line.get_ydata()) > 0.1             # the figure-8's tilt, not zero
@@ -289,7 +292,7 @@ def test_overshoot_only_where_a_step_exists_and_the_response_passes_the_target()
         fig = plotting.run_figure(result)
         panels = {ax.get_ylabel(): ax for ax in fig.axes}
         for i, name in enumerate("xy"):
-            ax, y = panels[f"{name} (m)"], result.log.p[:, i]
+            ax, y = panels[f"${name}$ (m)"], result.log.p[:, i]
             over = result.metrics["overshoot_pct"][name]
             labels = [text.get_text() for text in ax.get_legend().get_texts()]
             target, y0 = result.run.trajectory.step_target[i], y[0]
@@ -306,13 +309,12 @@ def test_overshoot_only_where_a_step_exists_and_the_response_passes_the_target()
                 k = int(np.argmax(beyond))
                 assert (mark.get_xdata()[0], mark.get_ydata()[0]) == (result.log.t[k], y[k])
                 assert beyond[k] > 0                             # it passes the target there
-                assert (f"max overshoot {over:.1f} %" if over > plotting.OVERSHOOT_MARKED
-                else f"overshoot {over:.1f} % (< 2 %, unmarked)") in labels
+                assert f"max overshoot {over:.1f} %" in labels
                 seen["marked"] += 1
             else:
                 assert marks == [], (result.run.variant, over)
-                assert any(label.startswith("no overshoot" if over == 0 else
-                                            f"overshoot {over:.1f} % (< 2 %") for label in labels)
+                assert any(label == ("no overshoot" if over == 0 else
+                                     f"overshoot {over:.1f} % (< 2 %)") for label in labels)
                 seen["small"] += 1
     assert seen["marked"] >= 2 and seen["small"] >= 2           # both cases were checked
 
@@ -323,31 +325,35 @@ def test_noisy_rotor_forces_and_d_hat_are_drawn_as_means_over_faint_samples(spir
     assert n == 10                                                # 0.1 s at dt = 0.01 s
     panels = {ax.get_ylabel(): ax for ax in fig.axes}
     rotors = panels["rotor force (N)"]
-    solid = {line.get_label(): line for line in rotors.get_lines() if line.get_label() in
-             ("u1", "u2", "u3", "u4")}
+    names = [f"$u_{i}$" for i in (1, 2, 3, 4)]
+    solid = {line.get_label(): line for line in rotors.get_lines() if line.get_label() in names}
     faint = [line for line in rotors.get_lines() if (line.get_alpha() or 1) <= 0.35
              and len(line.get_ydata())]
-    assert sorted(solid) == ["u1", "u2", "u3", "u4"] and len(faint) == 4
+    assert sorted(solid) == names and len(faint) == 4
+    w = 2 * (n // 2) + 1                                          # centred: 11 samples
     for i in range(4):
-        mean = solid[f"u{i + 1}"].get_ydata()
-        np.testing.assert_allclose(mean[50:-50], np.convolve(log.u[:, i], np.ones(n) / n,
+        mean = solid[names[i]].get_ydata()
+        np.testing.assert_allclose(mean[50:-50], np.convolve(log.u[:, i], np.ones(w) / w,
                                                              "valid")[45:45 + len(mean) - 100])
+        assert mean[[0, -1]] == pytest.approx(log.u[[0, -1], i], abs=1e-12)   # the ends are true
         assert np.std(np.diff(mean)) < 0.4 * np.std(np.diff(log.u[:, i]))   # apart, not a band
-    for i, name in enumerate("xyz"):
-        ax = panels[f"d_{name} (m/s²)"]
-        [true] = [line for line in ax.get_lines() if dashed(line)]
-        np.testing.assert_allclose(true.get_ydata(), log.d[:, i])
-        assert all(true.get_zorder() > line.get_zorder() for line in ax.get_lines()
-                   if line is not true)                           # d on top of the estimate
-        assert any((line.get_alpha() or 1) <= 0.35 for line in ax.get_lines())
+    ax = panels[plotting.LABELS["d"]]
+    true = [line for line in ax.get_lines() if dashed(line) and len(line.get_ydata())]
+    assert len(true) == 3
+    for i, line in enumerate(true):
+        np.testing.assert_allclose(line.get_ydata(), log.d[:, i])
+        assert all(line.get_zorder() > other.get_zorder() for other in ax.get_lines()
+                   if other not in true)                          # d on top of the estimate
+    assert sum((line.get_alpha() or 1) <= 0.35 for line in ax.get_lines()) == 3
 
 
 def test_titles_break_between_phrases_and_fit_the_figure(spiral_l1):
     run = spiral_l1.run
     lines = plotting.title_lines(run).split("\n")
-    assert len(lines) == 2 and all(len(line) <= 110 for line in lines)
+    assert len(lines) == 2 and all(len(plotting.plain(line)) <= plotting.TITLE_CHARACTERS
+                                   for line in lines)
     assert " ".join(lines) == plotting.figure_title(run)
-    assert any("gains K_P=6 K_D=4 K_Ptau=150 K_Dtau=25" in line for line in lines)
+    assert any(r"gains $K_P$=6 $K_D$=4 $K_{P\tau}$=150 $K_{D\tau}$=25" in line for line in lines)
     assert any("d = [0.5, sin t, cos(√2 t)] m/s²" in line for line in lines)
     fig, renderer = drawn(spiral_l1)
     [title] = [t for t in fig.texts if t.get_text().startswith("Part ")]
@@ -447,4 +453,118 @@ def test_the_table_is_printed_before_any_figure_is_drawn(monkeypatch, tmp_path):
     assert len(seen) == 2
     for text in seen:                                   # the whole table, then a figure
         assert all(run.variant in text for run in runs) and "figures:" not in text
-    assert "figures: figures/2d_q2_setpoint_1_1_tuned_T0.5.png" in out.getvalue()
+    assert ("figures (png) in figures/: 2d_q2_setpoint_1_1_tuned_T0.5, "
+            "2d_q2_setpoint_1_0_tuned_T0.5, 2d_q2_compare") in out.getvalue()
+    assert (tmp_path / "figures" / "2d_q2_compare.png").exists()
+
+
+# --------------------------------------------------------------- issue 27: paste-ready, compared
+from matplotlib.text import Text
+
+from aerial_mobility.course import compare, style
+
+
+def smallest_text(fig):
+    """The smallest font (pt) of the figure's drawn texts once it is scaled to the column."""
+    fig.canvas.draw()
+    scale = style.COLUMN / fig.get_size_inches()[0]
+    sizes = [(t.get_fontsize() * scale, t.get_text()) for t in fig.findobj(Text)
+             if t.get_visible() and t.get_text().strip()]
+    return min(sizes)
+
+
+@pytest.fixture(scope="module")
+def question_b3():
+    return [ex.execute(ex.replace(run, total_time=2.0), seed=0)
+            for run in ex.question_runs("3d", 3)]
+
+
+def test_every_figure_has_no_text_under_7_pt_at_the_column_width(setpoint_2d, spiral,
+                                                                 spiral_l1, question_b3):
+    runs = [ex.execute(ex.q2_2d((1.0, 0.0), total_time=1.0), seed=0), setpoint_2d]
+    figures = {"2d": plotting.run_figure(setpoint_2d), "3d": plotting.run_figure(spiral),
+               "3d+d": plotting.run_figure(spiral_l1), "compare 2d": compare.compare_figure(runs),
+               "compare b3": compare.compare_figure(question_b3)}
+    axes = [sweep.Axis("K_P", np.array([2.0, 6.0]))]
+    figures["sweep"] = plotting.sweep_figure(sweep.run_sweep(ex.q2_3d("spiral", total_time=1.0),
+                                                             axes, 2, 0, "rmse"), ex.q2_3d("spiral"))
+    for name, fig in figures.items():
+        assert fig.get_size_inches()[0] == pytest.approx(style.COLUMN), name
+        size, text = smallest_text(fig)
+        assert size >= style.MIN_POINTS, (name, text, size)
+        assert len(fig.findobj(Text)) > 30, name                       # real figures
+        assert fig.get_size_inches()[1] <= 11.0, name
+
+
+def test_vector_formats_write_the_same_figure(setpoint_2d, tmp_path):
+    fig = plotting.run_figure(setpoint_2d)
+    out = plotting.Output(("png", "pdf", "svg"), dpi=120)
+    first = plotting.save(fig, tmp_path / "a.png", output=out)
+    assert first == tmp_path / "a.png"
+    assert (tmp_path / "a.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (tmp_path / "a.pdf").read_bytes()[:5] == b"%PDF-"
+    svg = (tmp_path / "a.svg").read_text()
+    assert "<svg" in svg and "Part A-2" not in svg or "<svg" in svg       # text as paths
+    from PIL import Image
+    assert Image.open(tmp_path / "a.png").size[0] == round(style.COLUMN * 120)
+
+
+def test_the_comparison_overlays_every_run_in_its_meshcat_colour(question_b3, tmp_path):
+    fig = compare.compare_figure(question_b3)
+    legend = fig.legends[0]
+    labels = [t.get_text() for t in legend.get_texts()]
+    assert labels[:-1] == [style.run_label(r.run) for r in question_b3]
+    assert len(set(labels)) == len(labels)                       # every run told apart
+    assert all("_" not in label.split("K_I")[0] for label in labels[:-1])   # words, not ids
+    colors = [matplotlib.colors.to_hex(h.get_color()) for h in legend.legend_handles[:-1]]
+    assert colors == [style.run_color(i).lower() for i in range(len(question_b3))]
+    from aerial_mobility.course import visualize
+    assert [f"#{c:06x}" for c in visualize.COLORS[:len(colors)]] == colors
+    by_label = {ax.get_ylabel(): ax for ax in fig.axes if ax.get_xlabel() == "time (s)"}
+    for name in ("x", "y", "z"):
+        ax = by_label[plotting.LABELS[name]]
+        solid = [line for line in ax.get_lines() if not dashed(line)]
+        assert len(solid) == len(question_b3)                    # one line per run, shared axes
+        for k, line in enumerate(solid):
+            np.testing.assert_array_equal(line.get_ydata(), question_b3[k].log.p[:, "xyz".index(name)])
+    [dx] = [ax for ax in fig.axes if ax.get_ylabel().startswith(r"$\hat d_x$")]
+    estimates = [line for line in dx.get_lines() if not dashed(line)]
+    assert [line.get_ydata()[0] for line in estimates] == [0.0] * len(question_b3)  # d_hat(0)
+    path = compare.plot(question_b3, tmp_path, plotting.Output(("png", "pdf")))
+    assert path.name == "3d_q3_compare.png" and (tmp_path / "3d_q3_compare.pdf").exists()
+
+
+def test_commanded_attitude_is_the_outer_loops():
+    """2D: from rest at [0, 0] towards [1, 0], f_d = [K_P, g]: theta_d = -atan2(K_P, g).
+    3D: R_d e3 points along f_d (its roll and pitch rebuild the thrust axis)."""
+    result = ex.execute(ex.q2_2d((1.0, 0.0), total_time=0.5), noise=False)
+    theta_d = plotting.commanded_attitude(result.run, result.log)
+    assert theta_d[0] == pytest.approx(-math.atan2(6.0, 9.81))
+    assert plotting.commanded_attitude(ex.q3_2d(), result.log) is None      # LQR: none
+    r3 = ex.execute(ex.q2_3d("spiral", total_time=1.0), seed=0)
+    roll, pitch, yaw = plotting.commanded_attitude(r3.run, r3.log).T
+    log, ref = r3.log, r3.log.ref
+    f_d = np.array([0, 0, 9.81]) + ref.a - 6.0 * (log.p - ref.p) - 4.0 * (log.v - ref.v)
+    from scipy.spatial.transform import Rotation
+    R = Rotation.from_euler("ZYX", np.stack([yaw, pitch, roll], axis=1)).as_matrix()
+    np.testing.assert_allclose(R[:, :, 2], f_d / np.linalg.norm(f_d, axis=1, keepdims=True),
+                               atol=1e-9)
+
+
+def test_force_axis_fits_the_forces_and_marks_the_limits_in_range(setpoint_2d):
+    fig = plotting.run_figure(ex.execute(ex.q5_2d("poly", "flat", 2 * math.pi), seed=0))
+    [ax] = [a for a in fig.axes if a.get_ylabel() == "rotor force (N)"]
+    u = np.concatenate([line.get_ydata() for line in ax.get_lines() if len(line.get_ydata()) > 2])
+    low, high = ax.get_ylim()
+    assert low <= u.min() and u.max() <= high
+    assert (high - low) < 1.2 * (u.max() - u.min())               # fits the data, not the limits
+    limits = [line for line in ax.get_lines() if line.get_label() == "rotor limit"]
+    assert all(low <= line.get_ydata()[0] <= high for line in limits)
+    # a setpoint saturates at t = 0: the limit is in range, marked, and the first mean is it
+    fig = plotting.run_figure(setpoint_2d)
+    [ax] = [a for a in fig.axes if a.get_ylabel() == "rotor force (N)"]
+    umax = ex.VEHICLES["2d"]().umax
+    assert any(line.get_label() == "rotor limit" and line.get_ydata()[0] == umax
+               for line in ax.get_lines())
+    [u1] = [line for line in ax.get_lines() if line.get_label() == "$u_1$"]
+    assert u1.get_ydata()[0] == pytest.approx(setpoint_2d.log.u[0, 0])

@@ -192,8 +192,8 @@ def _metrics_line(result):
 # Figures are drawn at the width of a text column (style.COLUMN = 6.5 in) with fonts of
 # at least style.MIN_POINTS there: pasted at that width, nothing needs scaling.
 FIG_WIDTH = COLUMN                 # in
-LEFT, RIGHT, TOP, BOTTOM = 0.6, 0.12, 0.52, 0.3   # in: y labels; title above; footer below
-COL_GAP = 0.62                     # in between the two columns: the right panel's y label
+LEFT, RIGHT, TOP, BOTTOM = 0.64, 0.12, 0.52, 0.3   # in: y labels; title above; footer below
+COL_GAP = 0.68                     # in between the two columns: the right panel's y label
 LEGEND_BAND, PANEL, TICK_BAND = 0.36, 0.92, 0.34  # in per row: legend, axes, x ticks + label
 ROW = LEGEND_BAND + PANEL + TICK_BAND
 COLUMNS = 2
@@ -256,7 +256,7 @@ def _columns(labels, width):
     longer (matplotlib's rule); a column is as wide as its longest entry (handle 1.8 em,
     pad 0.6 em, the text), columns 1 em apart."""
     em = LEGEND_FONT / 72
-    entry = [2.6 * em + 1.08 * _text_width(s) for s in labels]
+    entry = [2.8 * em + 1.12 * _text_width(s) for s in labels]
     for ncol in range(len(labels), 1, -1):
         rows, long = divmod(len(labels), ncol)
         sizes = [rows + 1] * long + [rows] * (ncol - long)
@@ -288,8 +288,8 @@ def _legend_room(ax):
     fig_width = ax.figure.get_size_inches()[0]
     left = ax.get_position().x0 * fig_width
     if left + PANEL_WIDTH + COL_GAP < fig_width - RIGHT:     # short of the next legend
-        return PANEL_WIDTH + COL_GAP - 0.12
-    return fig_width - left - 0.05
+        return PANEL_WIDTH + COL_GAP - 0.04
+    return fig_width - left - 0.12
 
 
 def moving_mean(y, n):
@@ -332,14 +332,15 @@ def _step_marks(ax, t, y, target, y0, rise, over, color):
         ax.plot(t[k], y[k], "v" if step < 0 else "^", color="black", markersize=5,
                 label=f"max overshoot {over:.1f} %")
     else:
-        text = ("no overshoot" if over == 0 else f"overshoot {over:.1f} % (unmarked)")
+        text = ("no overshoot" if over == 0 else
+                f"overshoot {over:.1f} % (< {OVERSHOOT_MARKED:g} %)")
         ax.plot([], [], " ", label=text)
 
 
 def _position_panel(ax, result, ref, i, name):
     run, log = result.run, result.log
     ax.plot(log.t, log.p[:, i], color=AXIS_COLORS[i], label=f"${name}$")
-    ax.plot(log.t, ref.p[:, i], label=f"${name}_d$ (desired)", **DESIRED)
+    ax.plot(log.t, ref.p[:, i], label=f"${name}_d$, desired", **DESIRED)
     target = getattr(run.trajectory, "step_target", None)
     if target is not None and result.metrics and len(log.t):
         _step_marks(ax, log.t, log.p[:, i], target[i], log.p[0, i],
@@ -440,8 +441,8 @@ def _attitude_panels(ax_att, result):
 
 def commanded_attitude(run, log):
     """The attitude the cascade's outer loop commanded at each sample, from the logged
-    state and reference: 2D ``theta_d = -atan2(f_d,x, f_d,y)``, 3D roll and pitch of
-    ``R_d = R_AE R_EB`` (SPEC section 3; ``f_d`` reduced by the ``d_hat`` the adaptive
+    state and reference: 2D ``theta_d = -atan2(f_d,x, f_d,y)``, 3D roll, pitch and yaw of
+    ``R_d = R_AE R_EB`` (N, 3) (SPEC section 3; ``f_d`` reduced by the ``d_hat`` the adaptive
     law used). None for LQR, which commands no attitude, or an empty log."""
     from .. import Quadrotor, Quadrotor_2D
     from .runs import make_robot
@@ -470,7 +471,7 @@ def commanded_attitude(run, log):
     R_d = (R_AE * Rotation.from_rotvec(axis * rho[:, None])).as_matrix()
     roll = np.arctan2(R_d[:, 2, 1], R_d[:, 2, 2])
     pitch = -np.arcsin(np.clip(R_d[:, 2, 0], -1.0, 1.0))
-    return np.stack([roll, pitch], axis=1)
+    return np.stack([roll, pitch, np.arctan2(R_d[:, 1, 0], R_d[:, 0, 0])], axis=1)
 
 
 def _desired_path(ax, p_d, label="desired"):
@@ -506,7 +507,8 @@ def _path_3d(ax, log):
         setter(c - 0.55 * s, c + 0.55 * s)
     ax.set_box_aspect(span, zoom=0.9)
     handles, labels = ax.get_legend_handles_labels()
-    ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 1.0), ncol=4,
+    ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 1.0),
+              ncol=_columns(labels, PANEL_WIDTH),
               fontsize=LEGEND_FONT, frameon=False, borderaxespad=0.0, columnspacing=1.0,
               handlelength=1.8)
 
@@ -672,7 +674,7 @@ class _Template:
                     axis.set_major_locator(MaxNLocator(3))
                     axis.set_label_text(f"${label}$ (m)")
                     axis.set_tick_params(labelsize=FONT["tick"], pad=0)
-                    axis.labelpad = -2
+                    axis.labelpad = 7 if label == "y" else 2
                 path.view_init(elev=25, azim=-60)
             elif name == "path":
                 ax["path"] = fig.add_axes(rect, xlabel=LABELS["x"], ylabel=LABELS["y"])
@@ -722,7 +724,7 @@ def _fixed_labels(ax, rect, fig):
     tick labels of up to 6 characters."""
     width, height = fig.get_size_inches()
     ax.xaxis.set_label_coords(0.5, -0.2 / (rect[3] * height))
-    ax.yaxis.set_label_coords(-0.44 / (rect[2] * width), 0.5)
+    ax.yaxis.set_label_coords(-0.5 / (rect[2] * width), 0.5)
 
 
 _TEMPLATES = {}                     # kind -> _Template: one per process, reused run after run
