@@ -73,12 +73,17 @@ def test_variant_options_select_one_run(run, tmp_path):
 
 
 def test_figures_are_saved_with_question_and_variant_names(run, tmp_path):
-    proc = run("2d.py", "4", "--no-vis")
+    proc = run("2d.py", "4", "--no-vis", "--format", "png", "pdf", "--dpi", "100")
     assert proc.returncode == 0, proc.stderr
     names = sorted(p.name for p in (tmp_path / "figures").glob("*.png"))
-    assert names == ["2d_q4_figure8_full.png", "2d_q4_figure8_without_a_d.png",
-                     "2d_q4_figure8_without_a_d_and_v_d.png"]
+    assert names == ["2d_q4_compare.png", "2d_q4_figure8_full.png",
+                     "2d_q4_figure8_without_a_d.png", "2d_q4_figure8_without_a_d_and_v_d.png"]
     assert all((tmp_path / "figures" / n).stat().st_size > 20_000 for n in names)
+    assert all((tmp_path / "figures" / n).with_suffix(".pdf").read_bytes()[:5] == b"%PDF-"
+               for n in names)
+    from PIL import Image
+    assert Image.open(tmp_path / "figures" / names[0]).size[0] == 650     # 6.5 in at 100 dpi
+    assert "figures (png, pdf) in figures/: 2d_q4_figure8_full, " in proc.stdout
 
 
 def test_3d_figure_is_named_by_variant(run, tmp_path):
@@ -95,3 +100,47 @@ def test_help_explains_every_question(run):
     proc = run("quadrotor.py", "--help")
     for text in ("B-1", "B-2", "B-3", "--As", "--lpf-alpha", "--disturbance"):
         assert text in proc.stdout
+
+
+def line_widths(text):
+    return max(len(line) for line in text.splitlines())
+
+
+@pytest.mark.parametrize("columns", ["80", "200"])
+def test_every_line_fits_the_terminal_and_120_columns(run, monkeypatch, columns):
+    monkeypatch.setenv("COLUMNS", columns)
+    width = min(120, int(columns))
+    for script in ("2d.py", "quadrotor.py"):
+        proc = run(script, "--help")
+        assert proc.returncode == 0 and line_widths(proc.stdout) <= width, script
+    proc = run("quadrotor.py", "3", "--no-vis", "--total-time", "0.3")
+    assert proc.returncode == 0, proc.stderr
+    assert line_widths(proc.stdout) <= width
+    assert "units: m, s, rad, rad/s, N" in proc.stdout
+    assert "(deg)" not in proc.stdout and "peak tilt (rad)" in proc.stdout
+    proc = run("2d.py", "--dpi", "5", "2")
+    assert proc.returncode == 2 and line_widths(proc.stderr) <= 200
+    assert "--dpi" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_each_table_column_has_one_precision_and_every_parameter_a_unit(run):
+    import re
+    proc = run("quadrotor.py", "3", "--no-vis", "--no-plot", "--total-time", "1")
+    assert proc.returncode == 0, proc.stderr
+    blocks = proc.stdout.split("\n\n")
+    tables = [b.splitlines() for b in blocks if "---" in b]
+    assert tables
+    for lines in tables:
+        header, rule, rows = lines[0], lines[1], lines[2:]
+        starts = [m.start() for m in re.finditer(r"-+", rule)]
+        ends = [m.end() for m in re.finditer(r"-+", rule)]
+        names = [header[a:b].strip() for a, b in zip(starts, ends)]
+        for j, name in enumerate(names[1:], start=1):
+            cells = [row[starts[j]:ends[j]].strip() for row in rows]
+            numbers = [c for c in cells if re.fullmatch(r"-?\d+(\.\d+)?", c)]
+            decimals = {len(c.split(".")[1]) if "." in c else 0 for c in numbers}
+            assert len(decimals) <= 1, (name, cells)               # one precision per column
+            assert all(c == "—" or c in numbers or not re.search(r"\d", c) or c.startswith("[")
+                       for c in cells), (name, cells)
+            if numbers or any(c.startswith("[") for c in cells):
+                assert re.search(r"\(.+\)$", name), name            # a unit on every number column
