@@ -461,13 +461,14 @@ def test_the_table_is_printed_before_any_figure_is_drawn(monkeypatch, tmp_path):
 # --------------------------------------------------------------- issue 27: paste-ready, compared
 from matplotlib.text import Text
 
-from aerial_mobility.course import compare, style
+from aerial_mobility.course import runs as style
+
 
 
 def smallest_text(fig):
     """The smallest font (pt) of the figure's drawn texts once it is scaled to the column."""
     fig.canvas.draw()
-    scale = style.COLUMN / fig.get_size_inches()[0]
+    scale = plotting.COLUMN / fig.get_size_inches()[0]
     sizes = [(t.get_fontsize() * scale, t.get_text()) for t in fig.findobj(Text)
              if t.get_visible() and t.get_text().strip()]
     return min(sizes)
@@ -483,15 +484,15 @@ def test_every_figure_has_no_text_under_7_pt_at_the_column_width(setpoint_2d, sp
                                                                  spiral_l1, question_b3):
     runs = [ex.execute(ex.q2_2d((1.0, 0.0), total_time=1.0), seed=0), setpoint_2d]
     figures = {"2d": plotting.run_figure(setpoint_2d), "3d": plotting.run_figure(spiral),
-               "3d+d": plotting.run_figure(spiral_l1), "compare 2d": compare.compare_figure(runs),
-               "compare b3": compare.compare_figure(question_b3)}
+               "3d+d": plotting.run_figure(spiral_l1), "compare 2d": plotting.compare_figure(runs),
+               "compare b3": plotting.compare_figure(question_b3)}
     axes = [sweep.Axis("K_P", np.array([2.0, 6.0]))]
     figures["sweep"] = plotting.sweep_figure(sweep.run_sweep(ex.q2_3d("spiral", total_time=1.0),
                                                              axes, 2, 0, "rmse"), ex.q2_3d("spiral"))
     for name, fig in figures.items():
-        assert fig.get_size_inches()[0] == pytest.approx(style.COLUMN), name
+        assert fig.get_size_inches()[0] == pytest.approx(plotting.COLUMN), name
         size, text = smallest_text(fig)
-        assert size >= style.MIN_POINTS, (name, text, size)
+        assert size >= plotting.MIN_POINTS, (name, text, size)
         assert len(fig.findobj(Text)) > 30, name                       # real figures
         assert fig.get_size_inches()[1] <= 11.0, name
 
@@ -506,18 +507,18 @@ def test_vector_formats_write_the_same_figure(setpoint_2d, tmp_path):
     svg = (tmp_path / "a.svg").read_text()
     assert "<svg" in svg and "Part A-2" not in svg or "<svg" in svg       # text as paths
     from PIL import Image
-    assert Image.open(tmp_path / "a.png").size[0] == round(style.COLUMN * 120)
+    assert Image.open(tmp_path / "a.png").size[0] == round(plotting.COLUMN * 120)
 
 
 def test_the_comparison_overlays_every_run_in_its_meshcat_colour(question_b3, tmp_path):
-    fig = compare.compare_figure(question_b3)
+    fig = plotting.compare_figure(question_b3)
     legend = fig.legends[0]
     labels = [t.get_text() for t in legend.get_texts()]
     assert labels[:-1] == [style.run_label(r.run) for r in question_b3]
     assert len(set(labels)) == len(labels)                       # every run told apart
     assert all("_" not in label.split("K_I")[0] for label in labels[:-1])   # words, not ids
     colors = [matplotlib.colors.to_hex(h.get_color()) for h in legend.legend_handles[:-1]]
-    assert colors == [style.run_color(i).lower() for i in range(len(question_b3))]
+    assert colors == [plotting.run_color(i).lower() for i in range(len(question_b3))]
     from aerial_mobility.course import visualize
     assert [f"#{c:06x}" for c in visualize.COLORS[:len(colors)]] == colors
     by_label = {ax.get_ylabel(): ax for ax in fig.axes if ax.get_xlabel() == "time (s)"}
@@ -530,7 +531,7 @@ def test_the_comparison_overlays_every_run_in_its_meshcat_colour(question_b3, tm
     [dx] = [ax for ax in fig.axes if ax.get_ylabel().startswith(r"$\hat d_x$")]
     estimates = [line for line in dx.get_lines() if not dashed(line)]
     assert [line.get_ydata()[0] for line in estimates] == [0.0] * len(question_b3)  # d_hat(0)
-    path = compare.plot(question_b3, tmp_path, plotting.Output(("png", "pdf")))
+    path = plotting.plot_compare(question_b3, tmp_path, plotting.Output(("png", "pdf")))
     assert path.name == "3d_q3_compare.png" and (tmp_path / "3d_q3_compare.pdf").exists()
 
 

@@ -22,7 +22,7 @@ from pathlib import Path
 from . import experiments as ex
 from . import files
 from .files import atomic_write
-from .tables import UNITS, table, terminal_table, wrap
+from .tables import UNITS, file_list, table, terminal_table, wrap
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
@@ -103,16 +103,6 @@ def figure_output(outputs):
     from . import plotting
     return plotting.Output(tuple(outputs.formats), outputs.dpi or plotting.DPI)
 
-
-def file_list(head, paths):
-    """``'figures (png, pdf) in figures/: a, b, c'``: the files' names once, their folder
-    and formats once, wrapped to the terminal."""
-    paths = [Path(p) for p in paths]
-    folders = sorted({str(p.parent) for p in paths})
-    stems = list(dict.fromkeys(p.stem for p in paths))
-    exts = list(dict.fromkeys(p.suffix[1:] for p in paths))
-    where = folders[0] + "/" if len(folders) == 1 else ", ".join(f + "/" for f in folders)
-    return wrap(f"{head} ({', '.join(exts)}) in {where}: {', '.join(stems)}")
 
 
 def _simulate(runs, seed, noise, drawer):

@@ -34,10 +34,43 @@ import matplotlib.colors
 import numpy as np
 
 from .files import atomic_path
-from .runs import DEFAULT_TOTAL_TIME, GAIN_NAMES
-from .style import (SYMBOLS, AXIS_COLORS, COLUMN, FONT, MARK_COLOR, PALETTE, ROTOR_COLORS, ROTOR_DASHES)
+from .runs import DEFAULT_TOTAL_TIME, GAIN_NAMES, run_label
 
 FIGURE_DIR = Path("figures")
+
+# ------------------------------------------------------------------- the look
+# What a reader must find the same everywhere (issue 27): the column width and the
+# smallest font the figures are drawn for, a colour-blind-safe palette (the run colours of
+# the comparison figures are those of the meshcat key), the gains' symbols.
+COLUMN = 6.5            # in: the text column a figure is pasted into (drawn at this width)
+MIN_POINTS = 7.0        # pt: no text smaller once the figure is scaled to the column
+FONT = {"title": 8.5, "label": 8.0, "tick": 7.5, "legend": 7.5, "footer": 7.5}   # pt
+
+# Okabe & Ito's colour-blind-safe palette (Color Universal Design): blue, vermillion,
+# bluish green, orange, reddish purple, sky blue, grey, a darker yellow (legible on white);
+# then Paul Tol's indigo and wine for questions of ten runs (B-3).
+PALETTE = ("#0072B2", "#D55E00", "#009E73", "#E69F00", "#CC79A7", "#56B4E9", "#555555",
+           "#B8A000", "#332288", "#882255")
+AXIS_COLORS = PALETTE[:3]                 # x, y, z
+ROTOR_COLORS = PALETTE[:4]                # u1 ... u4 (also told apart by dashes)
+ROTOR_DASHES = ("-", (0, (4, 1.5)), (0, (1.5, 1)), (0, (6, 1.5, 1.5, 1.5)))
+MARK_COLOR = "#D55E00"                    # overshoot marks, divergence footer
+
+#: The gains as mathtext symbols.
+SYMBOLS = {"K_P": "$K_P$", "K_D": "$K_D$", "K_Ptau": r"$K_{P\tau}$", "K_Dtau": r"$K_{D\tau}$",
+           "K_I": "$K_I$"}
+
+
+def run_color(i):
+    """The colour of the ``i``-th run of a question: its lines in the comparison figure
+    and its vehicle, trail and key swatch in meshcat."""
+    return PALETTE[i % len(PALETTE)]
+
+
+def run_color_int(i):
+    """:func:`run_color` as meshcat's integer ``0xRRGGBB``."""
+    return int(run_color(i)[1:], 16)
+
 DPI = 200                    # PNG pixels per inch: 1300 px across the 6.5 in column
 PNG_LEVEL = 3                # zlib level: about as small as the default 6, in half the time
 DESIRED = dict(color="black", linestyle=(0, (5, 3)), linewidth=1.1)    # every desired quantity
@@ -189,8 +222,8 @@ def _metrics_line(result):
 # ------------------------------------------------------------------- layout
 # A fixed layout, in inches, the same for every figure of a kind: computed once, never
 # by a layout engine at draw time (constrained layout was most of a figure's time).
-# Figures are drawn at the width of a text column (style.COLUMN = 6.5 in) with fonts of
-# at least style.MIN_POINTS there: pasted at that width, nothing needs scaling.
+# Figures are drawn at the width of a text column (COLUMN = 6.5 in) with fonts of
+# at least MIN_POINTS there: pasted at that width, nothing needs scaling.
 FIG_WIDTH = COLUMN                 # in
 LEFT, RIGHT, TOP, BOTTOM = 0.64, 0.12, 0.52, 0.3   # in: y labels; title above; footer below
 COL_GAP = 0.68                     # in between the two columns: the right panel's y label
@@ -850,9 +883,9 @@ def plot_run(result, directory=FIGURE_DIR, show=False, output=Output()):
 
 
 def plot_compare(results, directory=FIGURE_DIR, output=Output()):
-    """Draw and save a question's comparison figure (:mod:`.compare`); return its path."""
-    from . import compare
-    return compare.plot(results, directory, output)
+    """Draw and save a question's comparison figure (:func:`compare_figure`); return its path."""
+    return save(compare_figure(results), compare_path(results, directory), close=True,
+                output=output)
 
 
 def show():
@@ -930,6 +963,143 @@ class Drawer:
         if self.pool is not None:
             self.pool.shutdown(wait=True, cancel_futures=exc[0] is not None)
         return False
+
+
+# ------------------------------------------------------------ comparisons
+# One figure per question with every run overlaid, figures/<2d|3d>_q<N>_compare.<ext>
+# (issue 27). Every question of the assignment is a comparison (tuned against soft gains,
+# R x 0.1 against x 10, with and without a_d, integral against L1 ...): the quantities the
+# question is about on shared axes, each run in its colour of the meshcat key
+# (run_color, by its place in the question) and labelled in words (runs.run_label): the
+# position per axis over time (each run's desired position dashed in its colour, or once in
+# black where every run has the same), the tracking error |p - p_d|, the path (2D x-y; 3D
+# from above, x-y, and from the side, x-z) and for B-3 the estimate d_hat per axis (its
+# 0.1 s mean) against the true d (dashed black). Like the run figures, it only draws
+# Results already computed, in a fixed layout in inches.
+TITLE_BAND = 0.42            # in: two title lines
+KEY_ROW = 0.16               # in per row of the run key
+
+
+def _compare_places(results):
+    vehicle = results[0].run.vehicle
+    if vehicle == "2d":
+        places = {"x": (0, 0), "y": (0, 1), "path": (1, 0), "error": (1, 1)}
+    else:
+        places = {"x": (0, 0), "y": (0, 1), "z": (1, 0), "error": (1, 1),
+                  "top": (2, 0), "side": (2, 1)}
+        if any(shows_disturbance(r.run) for r in results):
+            places.update({"dx": (3, 0), "dy": (3, 1), "dz": (4, 0), "d_error": (4, 1)})
+    return places
+
+
+_WORDS = (("theta0", "θ₀"), ("2 pi", "2π"), ("pi/3", "π/3"), ("omega_d", "ω_d"),
+          ("tau_d", "τ_d"), ("sqrt(2)", "√2"), ("yaw_d", "ψ_d"))
+
+
+def compare_title(results):
+    from .experiments import QUESTIONS
+    run = results[0].run
+    text = QUESTIONS[run.vehicle][run.question][0].split(" ", 1)[1]
+    for word, symbol in _WORDS:
+        text = text.replace(word, symbol)
+    import textwrap
+    head = f"Part {PART[run.vehicle]}-{run.question}, the {len(results)} runs compared: "
+    return "\n".join(textwrap.wrap(head + text, TITLE_CHARACTERS)[:2])
+
+
+def compare_figure(results):
+    """The comparison figure of one question's Results (not saved)."""
+    _apply_fonts()
+    places = _compare_places(results)
+    rows = 1 + max(r for r, _ in places.values())
+    labels = [run_label(r.run) for r in results]
+    key_labels = labels + ["desired (dashed)"]
+    key_rows = legend_rows(key_labels, FIG_WIDTH - 0.3)
+    top = TITLE_BAND + key_rows * KEY_ROW - 0.12     # the first row's legend band is free
+    height = top + rows * ROW + BOTTOM
+    fig = _new_figure(FIG_WIDTH, height)
+    fig.set_dpi(DPI)
+    axes = {}
+    for name, (row, col) in places.items():
+        rect = _rect(rows, row, col, top=top)
+        if name in ("path", "top", "side"):
+            xlabel, ylabel = {"path": ("x", "y"), "top": ("x", "y"), "side": ("x", "z")}[name]
+            ax = fig.add_axes(rect, xlabel=LABELS[xlabel], ylabel=LABELS[ylabel])
+            _fixed_labels(ax, rect, fig)
+            ax.grid(True, alpha=0.3)
+            ax.set_aspect("equal", adjustable="datalim")
+        else:
+            ylabel = {"error": LABELS["error"], "d_error": r"$|\hat d - d|$ (m/s²)"}.get(
+                name, LABELS.get(name) or r"$\hat d_%s$, $d_%s$ (m/s²)" % (name[1], name[1]))
+            ax = time_axes(fig, rect, ylabel)
+        axes[name] = ax
+    names = ("x", "y") if results[0].run.vehicle == "2d" else ("x", "y", "z")
+    same_reference = all(r.log.ref.p.shape == results[0].log.ref.p.shape
+                         and np.array_equal(r.log.ref.p, results[0].log.ref.p) for r in results)
+    handles = []
+    for k, (result, label) in enumerate(zip(results, labels)):
+        log, color = result.log, run_color(k)
+        desired = dict(DESIRED, color="black" if same_reference else color,
+                       linewidth=0.9 if same_reference else 0.8)
+        draw_desired = not same_reference or k == 0
+        [line] = axes[names[0]].plot(log.t, log.p[:, 0], color=color, linewidth=1.0, label=label)
+        handles.append(line)
+        for i, name in enumerate(names):
+            if i:
+                axes[name].plot(log.t, log.p[:, i], color=color, linewidth=1.0)
+            if draw_desired:
+                axes[name].plot(log.t, log.ref.p[:, i], **desired)
+        axes["error"].plot(log.t, np.linalg.norm(log.p - log.ref.p, axis=1), color=color,
+                           linewidth=1.0)
+        for name, (a, b) in (("path", (0, 1)), ("top", (0, 1)), ("side", (0, 2))):
+            if name in axes:
+                axes[name].plot(log.p[:, a], log.p[:, b], color=color, linewidth=1.0)
+                if draw_desired:
+                    if np.ptp(log.ref.p, axis=0).max() == 0:
+                        axes[name].plot(log.ref.p[0, a], log.ref.p[0, b], "x", color="black",
+                                        markersize=6, mew=1.3)
+                    else:
+                        axes[name].plot(log.ref.p[:, a], log.ref.p[:, b], **desired)
+        if "dx" in axes and log.d_hat is not None:
+            d = np.zeros((len(log.t), 3)) if log.d is None else log.d
+            window = _window(log.t)
+            for i, name in enumerate("xyz"):
+                axes[f"d{name}"].plot(log.t, moving_mean(log.d_hat[:, i], window),
+                                      color=color, linewidth=1.0)
+                axes[f"d{name}"].plot(log.t, d[:, i], zorder=3, **dict(DESIRED, linewidth=1.0))
+            axes["d_error"].plot(log.t, moving_mean(np.linalg.norm(log.d_hat - d, axis=1),
+                                                       window), color=color, linewidth=1.0)
+    from matplotlib.lines import Line2D
+    handles.append(Line2D([], [], **DESIRED))
+    ncol = _columns(key_labels, FIG_WIDTH - 0.3)
+    fig.legend(handles, key_labels, loc="upper left", ncol=ncol, frameon=False,
+               bbox_to_anchor=(LEFT / FIG_WIDTH - 0.05, 1 - TITLE_BAND / height),
+               fontsize=LEGEND_FONT, handlelength=1.8, columnspacing=1.0,
+               handletextpad=0.6, labelspacing=0.25, borderaxespad=0.0, borderpad=0.0)
+    for name, ax in axes.items():
+        notes = {"error": "tracking error", "d_error": r"estimate error $|\hat d - d|$",
+                 "top": "path, seen from above", "side": "path, seen from the side",
+                 "path": "path"}
+        if name in notes:
+            ax.text(0.0, 1.02, notes[name], transform=ax.transAxes, fontsize=FONT["legend"],
+                    va="bottom", ha="left")
+        elif name.startswith("d"):
+            ax.text(0.0, 1.02, r"estimate $\hat d_%s$ (0.1 s mean), true $d_%s$ dashed"
+                    % (name[1], name[1]), transform=ax.transAxes, fontsize=FONT["legend"],
+                    va="bottom", ha="left")
+        else:
+            ax.text(0.0, 1.02, f"position ${name}$", transform=ax.transAxes,
+                    fontsize=FONT["legend"], va="bottom", ha="left")
+        ax.relim()
+        ax.autoscale_view()
+    fig.suptitle(compare_title(results), y=1 - 0.05 / height, va="top", fontsize=FONT["title"],
+                 fontweight="bold")
+    return fig
+
+
+def compare_path(results, directory=FIGURE_DIR):
+    run = results[0].run
+    return Path(directory) / f"{run.vehicle}_q{run.question}_compare.png"
 
 
 # ------------------------------------------------------------------- sweeps

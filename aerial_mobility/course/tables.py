@@ -10,6 +10,7 @@ the same unit for a kind of quantity (:data:`UNITS`, printed above the table).
 """
 import shutil
 import textwrap
+from pathlib import Path
 
 from .runs import AXES, param_text
 
@@ -41,6 +42,17 @@ def wrap(text, width=None, indent="  "):
     continuation lines indented; a long path is broken only at its separators."""
     return textwrap.fill(text, width or terminal_width(), subsequent_indent=indent,
                          break_on_hyphens=False, break_long_words=True)
+
+
+def file_list(head, paths):
+    """``'figures (png, pdf) in figures/: a, b, c'``: the files' names once, their folder
+    and formats once, wrapped to the terminal."""
+    paths = [Path(p) for p in paths]
+    folders = sorted({str(p.parent) for p in paths})
+    stems = list(dict.fromkeys(p.stem for p in paths))
+    exts = list(dict.fromkeys(p.suffix[1:] for p in paths))
+    where = folders[0] + "/" if len(folders) == 1 else ", ".join(f + "/" for f in folders)
+    return wrap(f"{head} ({', '.join(exts)}) in {where}: {', '.join(stems)}")
 
 
 def _cell(mean, std=None, decimals=3, scale=1.0):

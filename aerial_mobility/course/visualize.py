@@ -47,9 +47,9 @@ import numpy as np
 
 from ..math_utils import quat_to_R
 from .files import atomic_path, atomic_write
-from .plotting import FIGURE_DIR
-from .style import PALETTE, run_color_int, run_label
-from .tables import wrap
+from .plotting import FIGURE_DIR, PALETTE, run_color_int
+from .runs import run_label
+from .tables import file_list, wrap
 
 ARM = 0.0325                          # arm offset of the model (m), as the vehicles'
 COLORS = tuple(run_color_int(i) for i in range(len(PALETTE)))   # the figures' run colours
@@ -784,7 +784,6 @@ def _present(vis, results, html_path, snapshots, wait, out, err, scale=1.0):
             paths[0].parent.mkdir(parents=True, exist_ok=True)
             for t, path in zip(snapshots, paths):
                 snapshot(html, t, path, scale=scale)
-            from .jobs import file_list
             print(file_list("meshcat: snapshots", paths), file=out)
         except (FileNotFoundError, RuntimeError, subprocess.TimeoutExpired) as exc:
             print(wrap(f"--snapshots failed: {exc}"), file=err)
