@@ -231,9 +231,10 @@ QUESTIONS += [pytest.param("3d", q, marks=pytest.mark.uses("B1", "B2", "B3"), id
 @pytest.mark.parametrize("vehicle, question", QUESTIONS)
 def test_every_question_keeps_the_flown_path_in_view_and_fills_the_frame(vehicle, question):
     """All runs of a question, as `python 2d.py N` / `python quadrotor.py N` animate them: at
-    every whole second and at the end, every run's trail (the path flown so far) and vehicle
-    are inside the 960 x 720 frame and clear of the key, and the trails' bounding box spans
-    at least half of the frame's shorter side."""
+    every whole second and at the end, every run's trail (the path flown so far), its whole
+    desired path and its vehicle are inside the 960 x 720 frame and clear of the key, and
+    the bounding box of the flown and desired paths spans at least half of the frame's
+    shorter side."""
     results = [ex.execute(run) for run in ex.question_runs(vehicle, question)]
     commands = sent(results)
     view, clips = View(commands), tracks(commands)
@@ -242,20 +243,23 @@ def test_every_question_keeps_the_flown_path_in_view_and_fills_the_frame(vehicle
     for t in [*range(1, math.floor(horizon) + 1), horizon]:
         flown = np.concatenate([view.pixels(trail_at(commands, clips, r.run.variant, t), t)
                                 for r in results])
+        desired = np.concatenate([view.pixels(line_points(
+            commands, f"/meshcat/runs/{r.run.variant}/desired"), t) for r in results])
         vehicles = np.concatenate([view.pixels(value_at(
             clips[f"/meshcat/runs/{r.run.variant}/quad"][".position"], t), t) for r in results])
         size = value_at(clips[f"/meshcat/runs/{results[0].run.variant}/quad"][".scale"], t)[0]
         pad = vz.VEHICLE_RADIUS * size * view.scale(t) / view.height * H   # drawn radius (px)
         assert pad > 20                                          # a vehicle one can see
-        inside = np.concatenate([flown, vehicles - pad, vehicles + pad])
+        inside = np.concatenate([flown, desired, vehicles - pad, vehicles + pad])
         assert inside.min() >= 0 and (inside <= [W, H]).all(), (t, inside.min(0), inside.max(0))
         (key_left, key_top), (key_right, key_bottom) = view.key
-        under_key = (flown[:, 0] < key_right) & (flown[:, 1] < key_bottom)
-        assert not under_key.any(), f"t = {t}: the trail runs under the key"
-        box = flown.max(axis=0) - flown.min(axis=0)
+        paths = np.concatenate([flown, desired])
+        under_key = (paths[:, 0] < key_right) & (paths[:, 1] < key_bottom)
+        assert not under_key.any(), f"t = {t}: a path runs under the key"
+        box = paths.max(axis=0) - paths.min(axis=0)
         fills.append(box.max() / min(W, H))
-        assert fills[-1] >= 0.5, f"t = {t:g} s: the flown path spans {box} px"
-    print(f"{vehicle} {question}: the flown path spans {min(fills):.2f} to {max(fills):.2f} "
+        assert fills[-1] >= 0.5, f"t = {t:g} s: the paths span {box} px"
+    print(f"{vehicle} {question}: the paths span {min(fills):.2f} to {max(fills):.2f} "
           "of the shorter side")
 
 
@@ -289,9 +293,10 @@ def test_the_live_viewer_gets_a_key_naming_each_runs_colour():
 
 # ------------------------------------------------------------------- snapshots
 def orange_pixels(img):
-    """Mask of the first run's colour (0xff6a00, shaded by the lights) in an RGB image."""
+    """Mask of the first run's colour (blue 0x0072b2, shaded by the lights) in an RGB
+    image: neither the grey grid and desired path nor the black scale bar."""
     r, g, b = img[..., 0], img[..., 1], img[..., 2]
-    return (r > 0.6) & (g > 0.2) & (g < 0.55) & (b < 0.25)
+    return (r < 0.3) & (b > 0.4) & (b - r > 0.3) & (g > 0.15) & (g < b)
 
 
 def below_key(mask, view):
@@ -392,7 +397,10 @@ def test_2d_snapshot_reads_the_settled_setpoint_against_the_grid(tmp_path):
     view = View(html_commands(page))
     img = matplotlib.image.imread(vz.snapshot(page, t, tmp_path / "settled.png"))[..., :3]
 
-    columns, rows = grid_lines(img, 0), grid_lines(img, 1)
+    (left, top), (right, bottom) = view.key
+    clear = img.copy()
+    clear[:int(bottom) + 3, :int(right) + 3] = 1.0          # the key's frame is grey too
+    columns, rows = grid_lines(clear, 0), grid_lines(clear, 1)
     assert len(columns) >= 3 and len(rows) >= 3, (columns, rows)
     # every line found is where a grid line k * 0.5 m projects, in x and in y alike
     values = np.arange(-4, 8) * vz.GRID_CELL

@@ -1,9 +1,11 @@
 """meshcat animation of a question's runs: watch, export to HTML, take snapshots.
 
 One scene for both vehicles. The quadrotor is drawn from meshcat primitives
-(a body, four arms, four rotor discs and a red front marker), drawn at one size on
-the screen (``VEHICLE_ON_SCREEN``) however wide the view: a symbol, not to scale (the real
-one, 9 cm across, would be a dot on metre-sized trajectories).
+(a body and four arms in the run's colour, four rotor discs and a red front marker),
+magnified by one stated factor for the whole animation (the key says it: the real one,
+9.2 cm motor to motor, would be a dot on metre-sized trajectories), so that it stands
+for the same size at every time. A black scale bar of a stated length, fixed to the
+camera and scaled with the framing, measures the picture at every time.
 The planar vehicle is the same model seen from the side: its (x, y) plane is
 drawn as the world x-z plane with the camera looking along +y.
 
@@ -31,6 +33,7 @@ SIGHUP, SIGQUIT, SIGTERM and, on Linux, SIGKILL), and every wait on it is bounde
 """
 import contextlib
 import ctypes
+import math
 import os
 import queue
 import select
@@ -354,7 +357,7 @@ CAMERA_DISTANCE = 100.0               # camera units from the origin, far from t
 VIEW_3D = (-1.0, -1.4, 1.1)          # three-quarter view: from front-left, above (world frame)
 VIEW_2D = (0.0, -1.0, 0.0)            # the planar x-z plane seen face-on, looking along +y
 VEHICLE_RADIUS = 1.6 * ARM            # the model's radius: arm tip plus rotor disc (m)
-VEHICLE_ON_SCREEN = 0.14              # its drawn radius (camera units: 50 px of 720)
+VEHICLE_ON_SCREEN = 0.14              # its drawn radius at most (camera units: 50 px of 720)
 GOAL_RADIUS = 0.02                    # m: the goal's ball (the reference's last point)
 GOAL_ON_SCREEN = 0.018                # its drawn radius (camera units: 6.5 px of 720)
 MIN_SPAN = 0.6                        # m: the framed box is at least this wide and high
@@ -364,7 +367,11 @@ GRID_BEHIND = 0.01                    # 2D: the grid lies just behind the vehicl
 BACKGROUND = [1.0, 1.0, 1.0]          # white: the grid and the key read as on paper
 KEY_FONT = 10                         # pt (1 pt = 1.39 px of the 960 x 720 frame)
 KEY_ROWS = 4                          # the key's entries fill columns of at most 4
-VEHICLE_NOTE = "vehicle: a symbol, not to scale (real: 9 cm across)"
+#: The key's last lines: the vehicle's drawn scale and the scale bar's length.
+KEY_NOTES = lambda magnify, bar: [f"vehicle drawn {magnify}× its size (9.2 cm motor to motor)",
+                                  f"black bar: {bar}"]
+SCALE_BAR_PX = 5                      # the scale bar's thickness (px of 720, at least)
+TRAIL_OFFSETS = ((1, 0), (-1, 0), (0, 1), (0, -1))   # px: the trail drawn 3 px wide
 TIME_LABEL_PX = 30                    # height of the snapshot's time label (px)
 DISCRETE = 2300                       # three.js InterpolateDiscrete: a key holds until the next
 
@@ -415,8 +422,9 @@ def _running_box(values):
 def framing(results, planar, steps, key_height=0.0):
     """Scale and offset of the scene at the given steps: ``(scale (n,), position (n, 3))``.
 
-    At step k the box framed holds, in the view plane, every run's flown and desired
-    positions up to step k (a run that ended stays at its last sample), at least
+    At step k the box framed holds, in the view plane, every run's flown positions up to
+    step k (a run that ended stays at its last sample), its start and its whole desired
+    path, at least
     ``MIN_SPAN`` wide and high. It is scaled to fill the frame below the key
     (``key_height`` camera units at the top), less ``EDGE`` at the edges and the drawn
     vehicle's radius ``VEHICLE_ON_SCREEN`` around it, and centred there. A world point
@@ -427,11 +435,14 @@ def framing(results, planar, steps, key_height=0.0):
     basis = np.stack([right, up, w])                         # rows: view coordinates
     lows, highs = [], []
     for r in results:
-        for p in (r.log.p, r.log.ref.p):
-            q = world_points(p, planar) @ basis.T                # (N, 3) view coordinates
-            low, high = _running_box(q[np.minimum(np.arange(steps[-1] + 1), len(q) - 1)])
-            lows.append(low[steps])
-            highs.append(high[steps])
+        q = world_points(r.log.p, planar) @ basis.T              # (N, 3) view coordinates
+        low, high = _running_box(q[np.minimum(np.arange(steps[-1] + 1), len(q) - 1)])
+        lows.append(low[steps])
+        highs.append(high[steps])
+        d = np.concatenate([world_points(r.log.ref.p, planar), world_points(r.log.p[:1],
+                                                                            planar)]) @ basis.T
+        lows.append(np.broadcast_to(d.min(axis=0), (len(steps), 3)))  # the whole desired
+        highs.append(np.broadcast_to(d.max(axis=0), (len(steps), 3)))  # path and the start
     low, high = np.min(lows, axis=0), np.max(highs, axis=0)
     centre = (low + high) / 2
     span = np.maximum(high - low, MIN_SPAN)
@@ -456,7 +467,8 @@ def add_camera(vis, planar):
 
 
 def key_image(labels, colors, dpi=200):
-    """The key (a swatch of each run's colour and its name) as a PNG; returns
+    """The key (a swatch of each run's colour and its name, then the notes of
+    :data:`KEY_NOTES`) as a PNG; returns
     ``(png bytes, (width, height) in px of the 960 x 720 frame)``.
 
     Entries fill columns of ``KEY_ROWS``; fewer columns when the key would be wider than
@@ -468,8 +480,8 @@ def key_image(labels, colors, dpi=200):
     from matplotlib.lines import Line2D
     frame_dpi = 100                                  # 1 inch = 100 px of the frame
     handles = [Line2D([], [], color=f"#{c:06x}", lw=4) for c in colors]
-    handles.append(Line2D([], [], color="none"))
-    labels = list(labels) + [VEHICLE_NOTE]
+    handles += [Line2D([], [], color="none"),                 # the notes: vehicle, scale bar
+                Line2D([], [], color="black", lw=3)][:len(labels) - len(colors)]
     ncol = -(-len(labels) // KEY_ROWS)
     while True:
         fig = Figure(figsize=(FRAME_SIZE[0] / frame_dpi, FRAME_SIZE[1] / frame_dpi),
@@ -483,7 +495,7 @@ def key_image(labels, colors, dpi=200):
         if box.width <= FRAME_SIZE[0] * 2 / 3 or ncol == 1:
             break
         ncol -= 1
-    inches = box.transformed(fig.dpi_scale_trans.inverted()).padded(0.02)
+    inches = box.transformed(fig.dpi_scale_trans.inverted()).padded(0.06)
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=dpi, bbox_inches=inches, transparent=True)
     return buffer.getvalue(), (inches.width * frame_dpi, inches.height * frame_dpi)
@@ -504,6 +516,30 @@ def add_key(vis, labels, colors):
     key.set_transform(_translation([-HALF_WIDTH + EDGE / 2 + w / 2,
                                     HALF_HEIGHT - EDGE / 2 - h / 2, -CAMERA_DISTANCE / 5]))
     return max(h, TIME_LABEL_PX * unit) + EDGE / 2
+
+
+def nice_below(value):
+    """The largest of 1, 1.5, 2, 3, 5, 7.5 x 10^k at most ``value`` (> 0)."""
+    k = math.floor(math.log10(value))
+    return max(m * 10.0 ** k for m in (1, 1.5, 2, 3, 5, 7.5) if m * 10.0 ** k <= value * (1 + 1e-9))
+
+
+def add_scale_bar(vis, length, scale, anim):
+    """A black bar of ``length`` metres fixed to the camera at the frame's bottom-left,
+    its drawn length animated with the framing's ``scale`` (n,): at every time it is as
+    long as ``length`` metres of the picture plane (orthographic view: any length
+    parallel to the screen)."""
+    import meshcat.geometry as g
+    unit = 2 * HALF_HEIGHT / FRAME_SIZE[1]                  # camera units per frame pixel
+    bar = vis["/Cameras/default/rotated/<object>/scale_bar"]
+    bar.set_object(g.Box([length, SCALE_BAR_PX * unit, 1e-4]),
+                   g.MeshBasicMaterial(color=0x000000, depthTest=False, depthWrite=False))
+    longest = length * float(np.max(scale))
+    bar.set_transform(_translation([-HALF_WIDTH + EDGE + longest / 2,
+                                    -HALF_HEIGHT + EDGE + SCALE_BAR_PX * unit,
+                                    -CAMERA_DISTANCE / 5]))
+    _track(anim, bar, "scale", "vector3",
+           np.column_stack([scale, np.ones_like(scale), np.ones_like(scale)]))
 
 
 def _translation(p):
@@ -564,7 +600,19 @@ def build_scene(vis, results):
     vis["/Axes"].set_property("visible", False)
     add_camera(vis, planar)
     colors = [COLORS[i % len(COLORS)] for i in range(len(results))]
-    key_height = add_key(vis, [run_label(r.run) for r in results], colors)
+    labels = [run_label(r.run) for r in results]
+    dt = results[0].log.t[1] - results[0].log.t[0] if len(results[0].log.t) > 1 else 0.01
+    n_frames = -(-max(len(r.log.t) for r in results) // FRAME_STRIDE)
+    steps = np.arange(n_frames) * FRAME_STRIDE
+    _, (_, key_px) = key_image(labels + KEY_NOTES("1", "1 m"), colors)   # its size only
+    key_height = key_px * 2 * HALF_HEIGHT / FRAME_SIZE[1]
+    key_height = max(key_height, TIME_LABEL_PX * 2 * HALF_HEIGHT / FRAME_SIZE[1]) + EDGE / 2
+    scale, position = framing(results, planar, steps, key_height)
+    magnify = nice_below(VEHICLE_ON_SCREEN / VEHICLE_RADIUS / scale.max())
+    bar = nice_below(0.2 * 2 * HALF_WIDTH / scale[-1])       # a fifth of the frame, at most
+    add_key(vis, labels + KEY_NOTES(f"{magnify:g}", f"{bar:g} m"), colors)
+    pixel = 1.0 / (scale.min() * FRAME_SIZE[1] / (2 * HALF_HEIGHT))   # m per px, at most
+    _, right, up = view_basis(planar)
     for result, color in zip(results, colors):
         log, run_vis = result.log, vis["runs"][result.run.variant]
         add_vehicle(run_vis["quad"], color)
@@ -572,13 +620,14 @@ def build_scene(vis, results):
         add_line(run_vis["desired"], desired, 0x888888, 1)
         run_vis["goal"].set_object(g.Sphere(GOAL_RADIUS), g.MeshLambertMaterial(color=0x888888))
         run_vis["goal"].set_transform(tf.translation_matrix(desired[-1]))
-        add_line(run_vis["trail"], world_points(log.p, planar), color, 2)
+        points = world_points(log.p, planar)
+        add_line(run_vis["trail"], points, color, 2)
+        for k, offset in enumerate(TRAIL_OFFSETS):          # widen the 1-px WebGL line
+            add_line(run_vis["trail"][f"w{k}"], points + pixel * (offset[0] * right
+                                                                  + offset[1] * up), color, 2)
     add_grid(vis["grid"], scene_points(results, planar), planar)
 
-    dt = results[0].log.t[1] - results[0].log.t[0] if len(results[0].log.t) > 1 else 0.01
     anim = Animation(default_framerate=1.0 / (dt * FRAME_STRIDE))
-    n_frames = -(-max(len(r.log.t) for r in results) // FRAME_STRIDE)
-    steps = np.arange(n_frames) * FRAME_STRIDE
     for result in results:
         run_vis = vis["runs"][result.run.variant]
         T = poses(result.log, planar)[np.minimum(steps, len(result.log.t) - 1)]
@@ -588,12 +637,15 @@ def build_scene(vis, results):
         drawn = np.minimum(steps, len(result.log.t) - 1) + 1     # points 0..k at step k
         _track(anim, run_vis["trail"]["<object>"], "geometry[drawRange].count", "number",
                [int(n) for n in drawn], discrete=True)
-    scale, position = framing(results, planar, steps, key_height)
-    size = np.repeat((VEHICLE_ON_SCREEN / VEHICLE_RADIUS / scale)[:, None], 3, axis=1)
+        for k in range(len(TRAIL_OFFSETS)):
+            _track(anim, run_vis["trail"][f"w{k}"]["<object>"], "geometry[drawRange].count",
+                   "number", [int(n) for n in drawn], discrete=True)
+    size = np.full((len(steps), 3), magnify)              # drawn at one stated scale
     goal = np.repeat((GOAL_ON_SCREEN / GOAL_RADIUS / scale)[:, None], 3, axis=1)
     for result in results:                        # vehicles and goals keep their size on screen
         _track(anim, vis["runs"][result.run.variant]["quad"], "scale", "vector3", size)
         _track(anim, vis["runs"][result.run.variant]["goal"], "scale", "vector3", goal)
+    add_scale_bar(vis, bar, scale, anim)
     _track(anim, vis, "position", "vector3", position)
     _track(anim, vis, "scale", "vector3", np.repeat(scale[:, None], 3, axis=1))
     vis.set_animation(anim, play=True, repetitions=1)
