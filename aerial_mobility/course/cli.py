@@ -105,7 +105,7 @@ def build_parser(vehicle):
     add("--format", nargs="+", choices=("png", "pdf", "svg"), default=None, dest="formats",
         metavar="EXT", help="figure formats, several allowed: png, pdf, svg (default png); "
         "figures are drawn for a 6.5 in column")
-    add("--dpi", type=_dpi, default=None, help="PNG resolution in dots per inch (default 200)")
+    add("--dpi", type=_dpi, default=None, help="PNG resolution in dots per inch (default 150)")
     add("--json", metavar="PATH", help="write every run's question, variant, params and metrics")
     add("--no-vis", action="store_true", help="no meshcat animation")
     add("--no-wait", action="store_true", help="send the animation and return at once")

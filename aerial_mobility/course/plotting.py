@@ -46,11 +46,11 @@ COLUMN = 6.5            # in: the text column a figure is pasted into (drawn at 
 MIN_POINTS = 7.0        # pt: no text smaller once the figure is scaled to the column
 FONT = {"title": 8.5, "label": 8.0, "tick": 7.5, "legend": 7.5, "footer": 7.5}   # pt
 
-# Okabe & Ito's colour-blind-safe palette (Color Universal Design): blue, vermillion,
-# bluish green, orange, reddish purple, sky blue, grey, a darker yellow (legible on white);
-# then Paul Tol's indigo and wine for questions of ten runs (B-3).
-PALETTE = ("#0072B2", "#D55E00", "#009E73", "#E69F00", "#CC79A7", "#56B4E9", "#555555",
-           "#B8A000", "#332288", "#882255")
+# Okabe & Ito's colour-blind-safe palette (Color Universal Design) without its yellow (too
+# light on white): blue, vermillion, bluish green, orange, reddish purple, sky blue, black;
+# then Paul Tol's wine, olive and indigo for the questions of nine and ten runs (B-3).
+PALETTE = ("#0072B2", "#D55E00", "#009E73", "#E69F00", "#CC79A7", "#56B4E9", "#000000",
+           "#882255", "#999933", "#332288")
 AXIS_COLORS = PALETTE[:3]                 # x, y, z
 ROTOR_COLORS = PALETTE[:4]                # u1 ... u4 (also told apart by dashes)
 ROTOR_DASHES = ("-", (0, (4, 1.5)), (0, (1.5, 1)), (0, (6, 1.5, 1.5, 1.5)))
@@ -71,8 +71,8 @@ def run_color_int(i):
     """:func:`run_color` as meshcat's integer ``0xRRGGBB``."""
     return int(run_color(i)[1:], 16)
 
-DPI = 200                    # PNG pixels per inch: 1300 px across the 6.5 in column
-PNG_LEVEL = 3                # zlib level: about as small as the default 6, in half the time
+DPI = 150                    # PNG pixels per inch: 975 px across the 6.5 in column
+PNG_LEVEL = 1                # zlib level: the fastest; files about 15 % larger than at 6
 DESIRED = dict(color="black", linestyle=(0, (5, 3)), linewidth=1.1)    # every desired quantity
 REFERENCE = dict(color="#777777", linestyle=(0, (1, 1.5)), linewidth=1.1)  # a reference's own
 DASHES = ((0, (5, 3)), (0, (2, 2)), (0, (7, 2, 1, 2)))                  # per axis, where they share a panel
@@ -894,10 +894,25 @@ def show():
 
 
 def _quiet_worker():
-    """Figure workers leave Ctrl-C to the main process (one line, no worker tracebacks)."""
+    """Figure workers leave Ctrl-C to the main process (one line, no worker tracebacks)
+    and open their own font files (:func:`own_fonts`)."""
     import signal
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     use_backend(show=False)
+    own_fonts()
+
+
+def own_fonts():
+    """Forget the font objects inherited through fork: FreeType reads glyphs from the font
+    file lazily, and forked processes share the open file's offset, so two workers
+    reading glyphs at once can read each other's bytes ('FT_Load_Glyph ... invalid
+    outline', matplotlib issue #13723). Fonts (and the parsed math text holding them) are
+    opened again in this process; the rendered-text cache holds bitmaps only."""
+    from matplotlib import font_manager, mathtext
+    for cached in (getattr(font_manager, "_get_font", None),
+                   getattr(mathtext.MathTextParser, "_parse_cached", None)):
+        if hasattr(cached, "cache_clear"):         # private: absent in another matplotlib
+            cached.cache_clear()
 
 
 def prepare(runs):
@@ -976,7 +991,7 @@ class Drawer:
 # from above, x-y, and from the side, x-z) and for B-3 the estimate d_hat per axis (its
 # 0.1 s mean) against the true d (dashed black). Like the run figures, it only draws
 # Results already computed, in a fixed layout in inches.
-TITLE_BAND = 0.42            # in: two title lines
+TITLE_LINE = 0.16            # in per title line
 KEY_ROW = 0.16               # in per row of the run key
 
 
@@ -1004,7 +1019,7 @@ def compare_title(results):
         text = text.replace(word, symbol)
     import textwrap
     head = f"Part {PART[run.vehicle]}-{run.question}, the {len(results)} runs compared: "
-    return "\n".join(textwrap.wrap(head + text, TITLE_CHARACTERS)[:2])
+    return "\n".join(textwrap.wrap(head + text, TITLE_CHARACTERS))
 
 
 def compare_figure(results):
@@ -1015,7 +1030,9 @@ def compare_figure(results):
     labels = [run_label(r.run) for r in results]
     key_labels = labels + ["desired (dashed)"]
     key_rows = legend_rows(key_labels, FIG_WIDTH - 0.3)
-    top = TITLE_BAND + key_rows * KEY_ROW - 0.12     # the first row's legend band is free
+    heading = compare_title(results)
+    title_band = 0.1 + TITLE_LINE * (heading.count("\n") + 1)
+    top = title_band + key_rows * KEY_ROW - 0.12     # the first row's legend band is free
     height = top + rows * ROW + BOTTOM
     fig = _new_figure(FIG_WIDTH, height)
     fig.set_dpi(DPI)
@@ -1073,7 +1090,7 @@ def compare_figure(results):
     handles.append(Line2D([], [], **DESIRED))
     ncol = _columns(key_labels, FIG_WIDTH - 0.3)
     fig.legend(handles, key_labels, loc="upper left", ncol=ncol, frameon=False,
-               bbox_to_anchor=(LEFT / FIG_WIDTH - 0.05, 1 - TITLE_BAND / height),
+               bbox_to_anchor=(LEFT / FIG_WIDTH - 0.05, 1 - title_band / height),
                fontsize=LEGEND_FONT, handlelength=1.8, columnspacing=1.0,
                handletextpad=0.6, labelspacing=0.25, borderaxespad=0.0, borderpad=0.0)
     for name, ax in axes.items():
@@ -1092,7 +1109,7 @@ def compare_figure(results):
                     fontsize=FONT["legend"], va="bottom", ha="left")
         ax.relim()
         ax.autoscale_view()
-    fig.suptitle(compare_title(results), y=1 - 0.05 / height, va="top", fontsize=FONT["title"],
+    fig.suptitle(heading, y=1 - 0.05 / height, va="top", fontsize=FONT["title"],
                  fontweight="bold")
     return fig
 

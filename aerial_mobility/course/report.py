@@ -13,7 +13,6 @@ processes while this process simulates the batches: drawing is most of the repor
 import concurrent.futures
 import io
 import os
-import signal
 import shutil
 import sys
 import time
@@ -31,9 +30,8 @@ FIGURE_WORKERS = min(4, os.cpu_count() or 1)
 
 
 def _quiet_worker():
-    """Figure workers leave Ctrl-C to the main process (one line, no worker tracebacks)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    plotting.use_backend(show=False)
+    """Figure workers leave Ctrl-C to the main process and open their own fonts."""
+    plotting._quiet_worker()
 
 
 def _figure(vehicle, q, index, seed, figure_dir):

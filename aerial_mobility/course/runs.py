@@ -356,26 +356,26 @@ LABELS = {
                 "lqr_setpoint_1_0": "LQR, setpoint [1, 0]",
                 "lqr_R_x0.1": "LQR, R × 0.1", "lqr_R_x10": "LQR, R × 10",
                 "lqr_Q_pos_vel_x10": "LQR, Q of p, v × 10",
-                "lqr_Q_theta_omega_x10": "LQR, Q of θ, ω × 10",
-                "lqr_theta0_pi_3": "LQR from θ₀ = π/3",
-                "cascaded_theta0_pi_3": "cascaded from θ₀ = π/3"},
-    ("2d", 4): {"figure8_full": "full reference", "figure8_without_a_d": "without a_d",
-                "figure8_without_a_d_and_v_d": "without a_d and v_d"},
+                "lqr_Q_theta_omega_x10": r"LQR, Q of $\theta$, $\omega$ × 10",
+                "lqr_theta0_pi_3": r"LQR from $\theta_0 = \pi/3$",
+                "cascaded_theta0_pi_3": r"cascaded from $\theta_0 = \pi/3$"},
+    ("2d", 4): {"figure8_full": "full reference", "figure8_without_a_d": "without $a_d$",
+                "figure8_without_a_d_and_v_d": "without $a_d$ and $v_d$"},
     ("2d", 5): {"poly_flat_T6.28": "flatness feed-forward, T = 2π s",
                 "naive_zero_T6.28": "naive reference, T = 2π s",
-                "poly_zero_T6.28": "no ω_d, τ_d feed-forward, T = 2π s",
+                "poly_zero_T6.28": r"no $\omega_d$, $\tau_d$ feed-forward, T = 2π s",
                 "poly_flat_T2": "flatness feed-forward, T = 2 s",
                 "naive_zero_T2": "naive reference, T = 2 s",
-                "poly_zero_T2": "no ω_d, τ_d feed-forward, T = 2 s"},
-    ("3d", 2): {"setpoint_yaw_zero": "setpoint, yaw 0", "setpoint_yaw_ramp": "setpoint, yaw ramp",
+                "poly_zero_T2": r"no $\omega_d$, $\tau_d$ feed-forward, T = 2 s"},
+    ("3d", 2): {"setpoint_yaw_zero": r"setpoint, $\psi_d = 0$", "setpoint_yaw_ramp": r"setpoint, $\psi_d$ ramp",
                 "spiral_soft": "spiral, soft gains", "spiral_tuned": "spiral, tuned gains",
-                "spiral_stiff": "spiral, stiff gains", "spiral_yaw_ramp": "spiral, yaw ramp"},
-    ("3d", 3): {"setpoint_constant_ki_1": "setpoint, constant d, K_I = 1",
-                "setpoint_constant_ki_3": "setpoint, constant d, K_I = 3",
-                "setpoint_constant_ki_10": "setpoint, constant d, K_I = 10",
-                "spiral_constant_ki_1": "spiral, constant d, K_I = 1",
-                "spiral_constant_ki_3": "spiral, constant d, K_I = 3",
-                "spiral_constant_ki_10": "spiral, constant d, K_I = 10",
+                "spiral_stiff": "spiral, stiff gains", "spiral_yaw_ramp": r"spiral, $\psi_d$ ramp"},
+    ("3d", 3): {"setpoint_constant_ki_1": "setpoint, constant d, $K_I$ = 1",
+                "setpoint_constant_ki_3": "setpoint, constant d, $K_I$ = 3",
+                "setpoint_constant_ki_10": "setpoint, constant d, $K_I$ = 10",
+                "spiral_constant_ki_1": "spiral, constant d, $K_I$ = 1",
+                "spiral_constant_ki_3": "spiral, constant d, $K_I$ = 3",
+                "spiral_constant_ki_10": "spiral, constant d, $K_I$ = 10",
                 "setpoint_time_integral": "setpoint, varying d, integral",
                 "setpoint_time_l1": "setpoint, varying d, L1",
                 "spiral_time_integral": "spiral, varying d, integral",
@@ -405,15 +405,15 @@ def run_label(run):
     if run.theta0:
         words.append(f"θ₀ = {_pi_text(run.theta0)}")
     if run.dropped:
-        words.append("without " + " and ".join(f"{x}_d" for x in run.dropped))
+        words.append("without " + " and ".join(f"${x}_d$" for x in run.dropped))
     if run.yaw == "ramp":
-        words.append("yaw ramp")
+        words.append(r"$\psi_d$ ramp")
     if run.disturbance != "none":
         words.append(f"{'constant' if run.disturbance == 'constant' else 'varying'} d")
     if run.K_I is not None:
-        words.append(f"K_I = {_g_text(run.K_I)}")
+        words.append(f"$K_I$ = {_g_text(run.K_I)}")
     if run.feedforward == "zero":
-        words.append("no ω_d, τ_d")
+        words.append(r"no $\omega_d$, $\tau_d$")
     if run.question == 5:
         words.append(_horizon(run.total_time))
     return ", ".join(w.strip() for w in words) + horizon
