@@ -233,8 +233,8 @@ def test_every_question_keeps_the_flown_path_in_view_and_fills_the_frame(vehicle
     """All runs of a question, as `python 2d.py N` / `python quadrotor.py N` animate them: at
     every whole second and at the end, every run's trail (the path flown so far), its whole
     desired path and its vehicle are inside the 960 x 720 frame and clear of the key, and
-    the bounding box of the flown and desired paths spans at least half of the frame's
-    shorter side."""
+    the bounding box of the flown and desired paths spans at least half of the shorter side
+    of the frame below the key."""
     results = [ex.execute(run) for run in ex.question_runs(vehicle, question)]
     commands = sent(results)
     view, clips = View(commands), tracks(commands)
@@ -257,7 +257,7 @@ def test_every_question_keeps_the_flown_path_in_view_and_fills_the_frame(vehicle
         under_key = (paths[:, 0] < key_right) & (paths[:, 1] < key_bottom)
         assert not under_key.any(), f"t = {t}: a path runs under the key"
         box = paths.max(axis=0) - paths.min(axis=0)
-        fills.append(box.max() / min(W, H))
+        fills.append(box.max() / min(W, H - key_bottom))        # the frame below the key
         assert fills[-1] >= 0.5, f"t = {t:g} s: the paths span {box} px"
     print(f"{vehicle} {question}: the paths span {min(fills):.2f} to {max(fills):.2f} "
           "of the shorter side")
