@@ -505,7 +505,8 @@ def test_vector_formats_write_the_same_figure(setpoint_2d, tmp_path):
     assert (tmp_path / "a.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (tmp_path / "a.pdf").read_bytes()[:5] == b"%PDF-"
     svg = (tmp_path / "a.svg").read_text()
-    assert "<svg" in svg and "Part A-2" not in svg or "<svg" in svg       # text as paths
+    assert svg.lstrip().startswith("<?xml") and "<svg" in svg
+    assert svg.count("<path") > 100                                   # drawn, not a stub
     from PIL import Image
     assert Image.open(tmp_path / "a.png").size[0] == round(plotting.COLUMN * 120)
 
