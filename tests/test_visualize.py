@@ -137,6 +137,14 @@ class View:
         return self.camera_to_pixels(np.column_stack([q @ self.right, q @ self.up]))
 
 
+def run_offset(commands, variant):
+    """The shift (world frame, m) a run's whole scene is drawn with (none if not sent)."""
+    moves = [c["matrix"] for c in commands if c["type"] == "set_transform"
+             and c["path"] == f"/meshcat/runs/{variant}"]
+    assert len(moves) <= 1
+    return np.array(moves[0][12:15], dtype=float) if moves else np.zeros(3)   # column-major
+
+
 def trail_at(commands, clips, variant, t):
     """The trail's drawn points at time t (world frame)."""
     base = f"/meshcat/runs/{variant}"
@@ -241,12 +249,15 @@ def test_every_question_keeps_the_flown_path_in_view_and_fills_the_frame(vehicle
     horizon = max(r.log.t[-1] for r in results)
     fills = []
     for t in [*range(1, math.floor(horizon) + 1), horizon]:
-        flown = np.concatenate([view.pixels(trail_at(commands, clips, r.run.variant, t), t)
-                                for r in results])
+        shift = {r.run.variant: run_offset(commands, r.run.variant) for r in results}
+        flown = np.concatenate([view.pixels(trail_at(commands, clips, r.run.variant, t)
+                                            + shift[r.run.variant], t) for r in results])
         desired = np.concatenate([view.pixels(line_points(
-            commands, f"/meshcat/runs/{r.run.variant}/desired"), t) for r in results])
+            commands, f"/meshcat/runs/{r.run.variant}/desired") + shift[r.run.variant], t)
+            for r in results])
         vehicles = np.concatenate([view.pixels(value_at(
-            clips[f"/meshcat/runs/{r.run.variant}/quad"][".position"], t), t) for r in results])
+            clips[f"/meshcat/runs/{r.run.variant}/quad"][".position"], t)
+            + shift[r.run.variant], t) for r in results])
         size = value_at(clips[f"/meshcat/runs/{results[0].run.variant}/quad"][".scale"], t)[0]
         pad = vz.VEHICLE_RADIUS * size * view.scale(t) / view.height * H   # drawn radius (px)
         assert pad > 20                                          # a vehicle one can see
@@ -261,6 +272,49 @@ def test_every_question_keeps_the_flown_path_in_view_and_fills_the_frame(vehicle
         assert fills[-1] >= 0.5, f"t = {t:g} s: the paths span {box} px"
     print(f"{vehicle} {question}: the paths span {min(fills):.2f} to {max(fills):.2f} "
           "of the shorter side")
+
+
+# ------------------------------------------------------------- coinciding runs
+@pytest.mark.uses("B1", "B2")
+def test_runs_flying_the_same_path_are_drawn_apart_and_the_key_says_so(monkeypatch):
+    """B-2's six runs: with and without the yaw ramp, the setpoint and the tuned spiral fly
+    the same path (within vz.COINCIDE at every time); in the commands the live viewer gets,
+    the second of each pair is drawn vz.RUN_OFFSET to the picture's right of the first, its
+    key entry says "drawn 0.3 m right", the others are not shifted, and the positions sent
+    (trail, vehicle) stay the logged ones. A single run is never shifted."""
+    keys, key_image = [], vz.key_image
+    monkeypatch.setattr(vz, "key_image", lambda labels, *a, **k: (keys.append(labels),
+                                                                    key_image(labels, *a, **k))[1])
+    results = [ex.execute(run) for run in ex.question_runs("3d", 2)]
+    commands = sent(results)
+    view = View(commands)
+    shift = {r.run.variant: run_offset(commands, r.run.variant) for r in results}
+    pairs = [("setpoint_yaw_zero", "setpoint_yaw_ramp"), ("spiral_tuned", "spiral_yaw_ramp")]
+    by_variant = {r.run.variant: r for r in results}
+    for first, second in pairs:
+        a, b = by_variant[first].log.p, by_variant[second].log.p
+        n = min(len(a), len(b))
+        assert np.linalg.norm(a[:n] - b[:n], axis=1).max() < vz.COINCIDE   # they coincide
+        np.testing.assert_allclose(shift[second] - shift[first], vz.RUN_OFFSET * view.right,
+                                   atol=1e-12)
+        np.testing.assert_allclose(shift[first], 0.0)
+    assert vz.RUN_OFFSET == 0.3
+    shifted = {v for v, o in shift.items() if np.linalg.norm(o) > 0}
+    assert shifted == {"setpoint_yaw_ramp", "spiral_yaw_ramp"}
+    clips = tracks(commands)
+    for r in results:                        # the numbers sent are the logged positions
+        base = f"/meshcat/runs/{r.run.variant}"
+        np.testing.assert_allclose(line_points(commands, base + "/trail"), r.log.p, atol=1e-6)
+        flown = clips[base + "/quad"][".position"][1][:len(r.log.p)]
+        np.testing.assert_allclose(flown, r.log.p[:len(flown)], atol=1e-6)
+    keyed = dict(zip((r.run.variant for r in results), keys[0][:len(results)]))
+    for variant, label in keyed.items():
+        assert label.endswith(", drawn 0.3 m right") == (variant in shifted), label
+    single = ex.execute(ex.q2_3d("setpoint", total_time=1.0), noise=False)
+    single_commands = sent([single])
+    np.testing.assert_allclose(run_offset(single_commands, single.run.variant), 0.0)
+    assert not [c for c in single_commands if c["type"] == "set_transform"
+                and c["path"].startswith("/meshcat/runs/") and c["path"].count("/") == 3]
 
 
 # --------------------------------------------------------------------- the key

@@ -20,6 +20,15 @@ next run simulates. ``benchmarks/bench_figures.py`` measures the cost.
 
 Figures are always written to a file; a window opens only when asked and a
 display exists, so headless runs never block.
+
+Why one file of about 1,200 lines (over the project's ~600): it is the one place of the
+figures' shared math (RULES: "plotting ... lives in one place"), and its parts share one
+look (palette, fonts, the 6.5 in layout in inches, titles in words), one text cache
+and fixed-layout templates: the per-run figures, the comparison figure of each
+question and the sweep heat map must read alike, so they are drawn with the same private
+helpers. ``tests/test_architecture.py`` places every module of the package in a layer and
+has no place for a second plotting module; the sections below (the look, titles, layout,
+panels, figures, comparisons, sweeps) are the seams along which it would split.
 """
 import functools
 import math

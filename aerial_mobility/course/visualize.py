@@ -21,6 +21,9 @@ is what was flown, when it was flown, at its true scale:
   measure metres where the vehicle flies (:func:`add_camera`, :func:`add_grid`);
 - the framing follows the flight: at every step the scene is moved and scaled so that
   the path flown so far fills the frame (:func:`framing`);
+- runs whose flown paths coincide (within ``COINCIDE`` at every time) are drawn
+  ``RUN_OFFSET`` apart to the right of the picture, and their key entries say so
+  (:func:`run_offsets`); nothing else (numbers, JSON, figures) is shifted;
 - a key fixed to the camera names each run's colour (:func:`add_key`); the HTML
   export and the snapshots show the animation's time (:data:`TIME_LABEL`).
 
@@ -372,6 +375,8 @@ KEY_NOTES = lambda magnify, bar: [f"vehicle drawn {magnify}× its size (9.2 cm m
                                   f"black bar: {bar}"]
 SCALE_BAR_PX = 5                      # the scale bar's thickness (px of 720, at least)
 TRAIL_OFFSETS = ((1, 0), (-1, 0), (0, 1), (0, -1))   # px: the trail drawn 3 px wide
+COINCIDE = 0.05                       # m: runs flown this close at every time coincide ...
+RUN_OFFSET = 0.3                      # m: ... and are drawn this far apart (picture's right)
 TIME_LABEL_PX = 30                    # height of the snapshot's time label (px)
 DISCRETE = 2300                       # three.js InterpolateDiscrete: a key holds until the next
 
@@ -386,10 +391,28 @@ def view_basis(planar):
     return w, right, np.cross(right, -w)
 
 
-def scene_points(results, planar):
-    """Every run's flown and desired positions in the world frame (m), ``(N, 3)``."""
-    return np.concatenate([world_points(p, planar) for r in results
+def scene_points(results, planar, offsets=None):
+    """Every run's flown and desired positions in the world frame (m), ``(N, 3)``, each
+    run shifted by its drawn offset (:func:`run_offsets`)."""
+    offsets = np.zeros((len(results), 3)) if offsets is None else offsets
+    return np.concatenate([world_points(p, planar) + o for r, o in zip(results, offsets)
                            for p in (r.log.p, r.log.ref.p)])
+
+
+def run_offsets(results, planar):
+    """The shift (world frame, m) each run is drawn with, ``(n, 3)``: a run whose flown
+    path is within ``COINCIDE`` of an earlier run's at every common time is drawn
+    ``RUN_OFFSET`` further to the picture's right than the last run it coincides with,
+    so that runs flying the same path are told apart; the others are not shifted."""
+    _, right, _ = view_basis(planar)
+    shifts = np.zeros(len(results))
+    for i, a in enumerate(results):
+        for j in range(i):
+            b = results[j]
+            n = min(len(a.log.p), len(b.log.p))
+            if np.linalg.norm(a.log.p[:n] - b.log.p[:n], axis=1).max() < COINCIDE:
+                shifts[i] = max(shifts[i], shifts[j] + RUN_OFFSET)
+    return shifts[:, None] * right
 
 
 def add_grid(vis, points, planar, cell=GRID_CELL):
@@ -419,7 +442,7 @@ def _running_box(values):
     return np.minimum.accumulate(values, axis=0), np.maximum.accumulate(values, axis=0)
 
 
-def framing(results, planar, steps, key_height=0.0):
+def framing(results, planar, steps, key_height=0.0, offsets=None):
     """Scale and offset of the scene at the given steps: ``(scale (n,), position (n, 3))``.
 
     At step k the box framed holds, in the view plane, every run's flown positions up to
@@ -429,18 +452,20 @@ def framing(results, planar, steps, key_height=0.0):
     (``key_height`` camera units at the top), less ``EDGE`` at the edges and the drawn
     vehicle's radius ``VEHICLE_ON_SCREEN`` around it, and centred there. A world point
     ``p`` is drawn at ``scale * p + position`` (camera units; the camera looks at the
-    origin). The box only grows, so the scale only decreases.
+    origin). The box only grows, so the scale only decreases. Each run is framed where it
+    is drawn, shifted by its row of ``offsets`` (:func:`run_offsets`).
     """
     w, right, up = view_basis(planar)
     basis = np.stack([right, up, w])                         # rows: view coordinates
+    offsets = np.zeros((len(results), 3)) if offsets is None else offsets
     lows, highs = [], []
-    for r in results:
-        q = world_points(r.log.p, planar) @ basis.T              # (N, 3) view coordinates
+    for r, o in zip(results, offsets):
+        q = (world_points(r.log.p, planar) + o) @ basis.T        # (N, 3) view coordinates
         low, high = _running_box(q[np.minimum(np.arange(steps[-1] + 1), len(q) - 1)])
         lows.append(low[steps])
         highs.append(high[steps])
-        d = np.concatenate([world_points(r.log.ref.p, planar), world_points(r.log.p[:1],
-                                                                            planar)]) @ basis.T
+        d = (np.concatenate([world_points(r.log.ref.p, planar),
+                             world_points(r.log.p[:1], planar)]) + o) @ basis.T
         lows.append(np.broadcast_to(d.min(axis=0), (len(steps), 3)))  # the whole desired
         highs.append(np.broadcast_to(d.max(axis=0), (len(steps), 3)))  # path and the start
     low, high = np.min(lows, axis=0), np.max(highs, axis=0)
@@ -600,21 +625,25 @@ def build_scene(vis, results):
     vis["/Axes"].set_property("visible", False)
     add_camera(vis, planar)
     colors = [COLORS[i % len(COLORS)] for i in range(len(results))]
-    labels = [run_label(r.run) for r in results]
+    offsets = run_offsets(results, planar)
+    labels = [run_label(r.run) + (f", drawn {d:g} m right" if d else "")
+              for r, d in zip(results, np.linalg.norm(offsets, axis=1).round(6))]
     dt = results[0].log.t[1] - results[0].log.t[0] if len(results[0].log.t) > 1 else 0.01
     n_frames = -(-max(len(r.log.t) for r in results) // FRAME_STRIDE)
     steps = np.arange(n_frames) * FRAME_STRIDE
     _, (_, key_px) = key_image(labels + KEY_NOTES("1", "1 m"), colors)   # its size only
     key_height = key_px * 2 * HALF_HEIGHT / FRAME_SIZE[1]
     key_height = max(key_height, TIME_LABEL_PX * 2 * HALF_HEIGHT / FRAME_SIZE[1]) + EDGE / 2
-    scale, position = framing(results, planar, steps, key_height)
+    scale, position = framing(results, planar, steps, key_height, offsets)
     magnify = nice_below(VEHICLE_ON_SCREEN / VEHICLE_RADIUS / scale.max())
     bar = nice_below(0.2 * 2 * HALF_WIDTH / scale[-1])       # a fifth of the frame, at most
     add_key(vis, labels + KEY_NOTES(f"{magnify:g}", f"{bar:g} m"), colors)
     pixel = 1.0 / (scale.min() * FRAME_SIZE[1] / (2 * HALF_HEIGHT))   # m per px, at most
     _, right, up = view_basis(planar)
-    for result, color in zip(results, colors):
+    for result, color, shift in zip(results, colors, offsets):
         log, run_vis = result.log, vis["runs"][result.run.variant]
+        if shift.any():                                      # the whole run drawn shifted
+            run_vis.set_transform(tf.translation_matrix(shift))
         add_vehicle(run_vis["quad"], color)
         desired = world_points(log.ref.p, planar)
         add_line(run_vis["desired"], desired, 0x888888, 1)
@@ -625,7 +654,7 @@ def build_scene(vis, results):
         for k, offset in enumerate(TRAIL_OFFSETS):          # widen the 1-px WebGL line
             add_line(run_vis["trail"][f"w{k}"], points + pixel * (offset[0] * right
                                                                   + offset[1] * up), color, 2)
-    add_grid(vis["grid"], scene_points(results, planar), planar)
+    add_grid(vis["grid"], scene_points(results, planar, offsets), planar)
 
     anim = Animation(default_framerate=1.0 / (dt * FRAME_STRIDE))
     for result in results:
