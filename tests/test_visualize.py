@@ -281,7 +281,8 @@ def test_runs_flying_the_same_path_are_drawn_apart_and_the_key_says_so(monkeypat
     the same path (within vz.COINCIDE at every time); in the commands the live viewer gets,
     the second of each pair is drawn vz.RUN_OFFSET to the picture's right of the first, its
     key entry says "drawn 0.3 m right", the others are not shifted, and the positions sent
-    (trail, vehicle) stay the logged ones. A single run is never shifted."""
+    (trail, vehicle) stay the logged ones. A-5's level paths are parted upwards instead. A
+    single run is never shifted."""
     keys, key_image = [], vz.key_image
     monkeypatch.setattr(vz, "key_image", lambda labels, *a, **k: (keys.append(labels),
                                                                     key_image(labels, *a, **k))[1])
@@ -310,6 +311,13 @@ def test_runs_flying_the_same_path_are_drawn_apart_and_the_key_says_so(monkeypat
     keyed = dict(zip((r.run.variant for r in results), keys[0][:len(results)]))
     for variant, label in keyed.items():
         assert label.endswith(", drawn 0.3 m right") == (variant in shifted), label
+    flat = [ex.execute(run) for run in ex.question_runs("2d", 5)]   # A-5: along x
+    flat_commands = sent(flat)
+    flat_shift = {r.run.variant: run_offset(flat_commands, r.run.variant) for r in flat}
+    moved = {v: o for v, o in flat_shift.items() if np.linalg.norm(o) > 0}
+    assert set(moved) == {"poly_zero_T6.28"}           # coincides with poly_flat_T6.28
+    np.testing.assert_allclose(moved["poly_zero_T6.28"], vz.RUN_OFFSET * View(flat_commands).up,
+                               atol=1e-12)                   # up: across the level path
     single = ex.execute(ex.q2_3d("setpoint", total_time=1.0), noise=False)
     single_commands = sent([single])
     np.testing.assert_allclose(run_offset(single_commands, single.run.variant), 0.0)

@@ -22,7 +22,7 @@ is what was flown, when it was flown, at its true scale:
 - the framing follows the flight: at every step the scene is moved and scaled so that
   the path flown so far fills the frame (:func:`framing`);
 - runs whose flown paths coincide (within ``COINCIDE`` at every time) are drawn
-  ``RUN_OFFSET`` apart to the right of the picture, and their key entries say so
+  ``RUN_OFFSET`` apart to the picture's right (or up), and their key entries say so
   (:func:`run_offsets`); nothing else (numbers, JSON, figures) is shifted;
 - a key fixed to the camera names each run's colour (:func:`add_key`); the HTML
   export and the snapshots show the animation's time (:data:`TIME_LABEL`).
@@ -376,7 +376,7 @@ KEY_NOTES = lambda magnify, bar: [f"vehicle drawn {magnify}× its size (9.2 cm m
 SCALE_BAR_PX = 5                      # the scale bar's thickness (px of 720, at least)
 TRAIL_OFFSETS = ((1, 0), (-1, 0), (0, 1), (0, -1))   # px: the trail drawn 3 px wide
 COINCIDE = 0.05                       # m: runs flown this close at every time coincide ...
-RUN_OFFSET = 0.3                      # m: ... and are drawn this far apart (picture's right)
+RUN_OFFSET = 0.3                      # m: ... and are drawn this far apart (right or up)
 TIME_LABEL_PX = 30                    # height of the snapshot's time label (px)
 DISCRETE = 2300                       # three.js InterpolateDiscrete: a key holds until the next
 
@@ -402,17 +402,30 @@ def scene_points(results, planar, offsets=None):
 def run_offsets(results, planar):
     """The shift (world frame, m) each run is drawn with, ``(n, 3)``: a run whose flown
     path is within ``COINCIDE`` of an earlier run's at every common time is drawn
-    ``RUN_OFFSET`` further to the picture's right than the last run it coincides with,
-    so that runs flying the same path are told apart; the others are not shifted."""
-    _, right, _ = view_basis(planar)
-    shifts = np.zeros(len(results))
+    ``RUN_OFFSET`` further than the last run it coincides with, to the picture's right,
+    or up where its path spans less height than width (a shift along a path would not
+    part it), so that runs flying the same path are told apart; the others are not
+    shifted."""
+    _, right, up = view_basis(planar)
+    shifts = np.zeros((len(results), 3))
     for i, a in enumerate(results):
+        q = world_points(a.log.p, planar)
+        aside = up if np.ptp(q @ up) < np.ptp(q @ right) else right
         for j in range(i):
             b = results[j]
             n = min(len(a.log.p), len(b.log.p))
-            if np.linalg.norm(a.log.p[:n] - b.log.p[:n], axis=1).max() < COINCIDE:
-                shifts[i] = max(shifts[i], shifts[j] + RUN_OFFSET)
-    return shifts[:, None] * right
+            if (np.linalg.norm(a.log.p[:n] - b.log.p[:n], axis=1).max() < COINCIDE
+                    and np.linalg.norm(shifts[j]) + RUN_OFFSET > np.linalg.norm(shifts[i])):
+                shifts[i] = shifts[j] + RUN_OFFSET * aside
+    return shifts
+
+
+def shift_words(shift, planar):
+    """The key's words for a run's drawn shift: ", drawn 0.3 m right" ('' if none)."""
+    _, right, up = view_basis(planar)
+    words = [f"{d:g} m {name}" for d, name in ((round(float(shift @ right), 6), "right"),
+                                                 (round(float(shift @ up), 6), "up")) if d]
+    return ", drawn " + " and ".join(words) if words else ""
 
 
 def add_grid(vis, points, planar, cell=GRID_CELL):
@@ -626,8 +639,7 @@ def build_scene(vis, results):
     add_camera(vis, planar)
     colors = [COLORS[i % len(COLORS)] for i in range(len(results))]
     offsets = run_offsets(results, planar)
-    labels = [run_label(r.run) + (f", drawn {d:g} m right" if d else "")
-              for r, d in zip(results, np.linalg.norm(offsets, axis=1).round(6))]
+    labels = [run_label(r.run) + shift_words(o, planar) for r, o in zip(results, offsets)]
     dt = results[0].log.t[1] - results[0].log.t[0] if len(results[0].log.t) > 1 else 0.01
     n_frames = -(-max(len(r.log.t) for r in results) // FRAME_STRIDE)
     steps = np.arange(n_frames) * FRAME_STRIDE
