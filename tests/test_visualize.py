@@ -137,6 +137,14 @@ class View:
         return self.camera_to_pixels(np.column_stack([q @ self.right, q @ self.up]))
 
 
+def run_offset(commands, variant):
+    """The shift (world frame, m) a run's whole scene is drawn with (none if not sent)."""
+    moves = [c["matrix"] for c in commands if c["type"] == "set_transform"
+             and c["path"] == f"/meshcat/runs/{variant}"]
+    assert len(moves) <= 1
+    return np.array(moves[0][12:15], dtype=float) if moves else np.zeros(3)   # column-major
+
+
 def trail_at(commands, clips, variant, t):
     """The trail's drawn points at time t (world frame)."""
     base = f"/meshcat/runs/{variant}"
@@ -231,32 +239,90 @@ QUESTIONS += [pytest.param("3d", q, marks=pytest.mark.uses("B1", "B2", "B3"), id
 @pytest.mark.parametrize("vehicle, question", QUESTIONS)
 def test_every_question_keeps_the_flown_path_in_view_and_fills_the_frame(vehicle, question):
     """All runs of a question, as `python 2d.py N` / `python quadrotor.py N` animate them: at
-    every whole second and at the end, every run's trail (the path flown so far) and vehicle
-    are inside the 960 x 720 frame and clear of the key, and the trails' bounding box spans
-    at least half of the frame's shorter side."""
+    every whole second and at the end, every run's trail (the path flown so far), its whole
+    desired path and its vehicle are inside the 960 x 720 frame and clear of the key, and
+    the bounding box of the flown and desired paths spans at least half of the shorter side
+    of the frame below the key."""
     results = [ex.execute(run) for run in ex.question_runs(vehicle, question)]
     commands = sent(results)
     view, clips = View(commands), tracks(commands)
     horizon = max(r.log.t[-1] for r in results)
     fills = []
     for t in [*range(1, math.floor(horizon) + 1), horizon]:
-        flown = np.concatenate([view.pixels(trail_at(commands, clips, r.run.variant, t), t)
-                                for r in results])
+        shift = {r.run.variant: run_offset(commands, r.run.variant) for r in results}
+        flown = np.concatenate([view.pixels(trail_at(commands, clips, r.run.variant, t)
+                                            + shift[r.run.variant], t) for r in results])
+        desired = np.concatenate([view.pixels(line_points(
+            commands, f"/meshcat/runs/{r.run.variant}/desired") + shift[r.run.variant], t)
+            for r in results])
         vehicles = np.concatenate([view.pixels(value_at(
-            clips[f"/meshcat/runs/{r.run.variant}/quad"][".position"], t), t) for r in results])
+            clips[f"/meshcat/runs/{r.run.variant}/quad"][".position"], t)
+            + shift[r.run.variant], t) for r in results])
         size = value_at(clips[f"/meshcat/runs/{results[0].run.variant}/quad"][".scale"], t)[0]
         pad = vz.VEHICLE_RADIUS * size * view.scale(t) / view.height * H   # drawn radius (px)
         assert pad > 20                                          # a vehicle one can see
-        inside = np.concatenate([flown, vehicles - pad, vehicles + pad])
+        inside = np.concatenate([flown, desired, vehicles - pad, vehicles + pad])
         assert inside.min() >= 0 and (inside <= [W, H]).all(), (t, inside.min(0), inside.max(0))
         (key_left, key_top), (key_right, key_bottom) = view.key
-        under_key = (flown[:, 0] < key_right) & (flown[:, 1] < key_bottom)
-        assert not under_key.any(), f"t = {t}: the trail runs under the key"
-        box = flown.max(axis=0) - flown.min(axis=0)
-        fills.append(box.max() / min(W, H))
-        assert fills[-1] >= 0.5, f"t = {t:g} s: the flown path spans {box} px"
-    print(f"{vehicle} {question}: the flown path spans {min(fills):.2f} to {max(fills):.2f} "
+        paths = np.concatenate([flown, desired])
+        under_key = (paths[:, 0] < key_right) & (paths[:, 1] < key_bottom)
+        assert not under_key.any(), f"t = {t}: a path runs under the key"
+        box = paths.max(axis=0) - paths.min(axis=0)
+        fills.append(box.max() / min(W, H - key_bottom))        # the frame below the key
+        assert fills[-1] >= 0.5, f"t = {t:g} s: the paths span {box} px"
+    print(f"{vehicle} {question}: the paths span {min(fills):.2f} to {max(fills):.2f} "
           "of the shorter side")
+
+
+# ------------------------------------------------------------- coinciding runs
+@pytest.mark.uses("B1", "B2")
+def test_runs_flying_the_same_path_are_drawn_apart_and_the_key_says_so(monkeypatch):
+    """B-2's six runs: with and without the yaw ramp, the setpoint and the tuned spiral fly
+    the same path (within vz.COINCIDE at every time); in the commands the live viewer gets,
+    the second of each pair is drawn vz.RUN_OFFSET to the picture's right of the first, its
+    key entry says "drawn 0.3 m right", the others are not shifted, and the positions sent
+    (trail, vehicle) stay the logged ones. A-5's level paths are parted upwards instead. A
+    single run is never shifted."""
+    keys, key_image = [], vz.key_image
+    monkeypatch.setattr(vz, "key_image", lambda labels, *a, **k: (keys.append(labels),
+                                                                    key_image(labels, *a, **k))[1])
+    results = [ex.execute(run) for run in ex.question_runs("3d", 2)]
+    commands = sent(results)
+    view = View(commands)
+    shift = {r.run.variant: run_offset(commands, r.run.variant) for r in results}
+    pairs = [("setpoint_yaw_zero", "setpoint_yaw_ramp"), ("spiral_tuned", "spiral_yaw_ramp")]
+    by_variant = {r.run.variant: r for r in results}
+    for first, second in pairs:
+        a, b = by_variant[first].log.p, by_variant[second].log.p
+        n = min(len(a), len(b))
+        assert np.linalg.norm(a[:n] - b[:n], axis=1).max() < vz.COINCIDE   # they coincide
+        np.testing.assert_allclose(shift[second] - shift[first], vz.RUN_OFFSET * view.right,
+                                   atol=1e-12)
+        np.testing.assert_allclose(shift[first], 0.0)
+    assert vz.RUN_OFFSET == 0.3
+    shifted = {v for v, o in shift.items() if np.linalg.norm(o) > 0}
+    assert shifted == {"setpoint_yaw_ramp", "spiral_yaw_ramp"}
+    clips = tracks(commands)
+    for r in results:                        # the numbers sent are the logged positions
+        base = f"/meshcat/runs/{r.run.variant}"
+        np.testing.assert_allclose(line_points(commands, base + "/trail"), r.log.p, atol=1e-6)
+        flown = clips[base + "/quad"][".position"][1][:len(r.log.p)]
+        np.testing.assert_allclose(flown, r.log.p[:len(flown)], atol=1e-6)
+    keyed = dict(zip((r.run.variant for r in results), keys[0][:len(results)]))
+    for variant, label in keyed.items():
+        assert label.endswith(", drawn 0.3 m right") == (variant in shifted), label
+    flat = [ex.execute(run) for run in ex.question_runs("2d", 5)]   # A-5: along x
+    flat_commands = sent(flat)
+    flat_shift = {r.run.variant: run_offset(flat_commands, r.run.variant) for r in flat}
+    moved = {v: o for v, o in flat_shift.items() if np.linalg.norm(o) > 0}
+    assert set(moved) == {"poly_zero_T6.28"}           # coincides with poly_flat_T6.28
+    np.testing.assert_allclose(moved["poly_zero_T6.28"], vz.RUN_OFFSET * View(flat_commands).up,
+                               atol=1e-12)                   # up: across the level path
+    single = ex.execute(ex.q2_3d("setpoint", total_time=1.0), noise=False)
+    single_commands = sent([single])
+    np.testing.assert_allclose(run_offset(single_commands, single.run.variant), 0.0)
+    assert not [c for c in single_commands if c["type"] == "set_transform"
+                and c["path"].startswith("/meshcat/runs/") and c["path"].count("/") == 3]
 
 
 # --------------------------------------------------------------------- the key
@@ -289,9 +355,10 @@ def test_the_live_viewer_gets_a_key_naming_each_runs_colour():
 
 # ------------------------------------------------------------------- snapshots
 def orange_pixels(img):
-    """Mask of the first run's colour (0xff6a00, shaded by the lights) in an RGB image."""
+    """Mask of the first run's colour (blue 0x0072b2, shaded by the lights) in an RGB
+    image: neither the grey grid and desired path nor the black scale bar."""
     r, g, b = img[..., 0], img[..., 1], img[..., 2]
-    return (r > 0.6) & (g > 0.2) & (g < 0.55) & (b < 0.25)
+    return (r < 0.3) & (b > 0.4) & (b - r > 0.3) & (g > 0.15) & (g < b)
 
 
 def below_key(mask, view):
@@ -392,7 +459,10 @@ def test_2d_snapshot_reads_the_settled_setpoint_against_the_grid(tmp_path):
     view = View(html_commands(page))
     img = matplotlib.image.imread(vz.snapshot(page, t, tmp_path / "settled.png"))[..., :3]
 
-    columns, rows = grid_lines(img, 0), grid_lines(img, 1)
+    (left, top), (right, bottom) = view.key
+    clear = img.copy()
+    clear[:int(bottom) + 3, :int(right) + 3] = 1.0          # the key's frame is grey too
+    columns, rows = grid_lines(clear, 0), grid_lines(clear, 1)
     assert len(columns) >= 3 and len(rows) >= 3, (columns, rows)
     # every line found is where a grid line k * 0.5 m projects, in x and in y alike
     values = np.arange(-4, 8) * vz.GRID_CELL

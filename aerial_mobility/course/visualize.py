@@ -1,9 +1,11 @@
 """meshcat animation of a question's runs: watch, export to HTML, take snapshots.
 
 One scene for both vehicles. The quadrotor is drawn from meshcat primitives
-(a body, four arms, four rotor discs and a red front marker), drawn at one size on
-the screen (``VEHICLE_ON_SCREEN``) however wide the view: a symbol, not to scale (the real
-one, 9 cm across, would be a dot on metre-sized trajectories).
+(a body and four arms in the run's colour, four rotor discs and a red front marker),
+magnified by one stated factor for the whole animation (the key says it: the real one,
+9.2 cm motor to motor, would be a dot on metre-sized trajectories), so that it stands
+for the same size at every time. A black scale bar of a stated length, fixed to the
+camera and scaled with the framing, measures the picture at every time.
 The planar vehicle is the same model seen from the side: its (x, y) plane is
 drawn as the world x-z plane with the camera looking along +y.
 
@@ -19,6 +21,9 @@ is what was flown, when it was flown, at its true scale:
   measure metres where the vehicle flies (:func:`add_camera`, :func:`add_grid`);
 - the framing follows the flight: at every step the scene is moved and scaled so that
   the path flown so far fills the frame (:func:`framing`);
+- runs whose flown paths coincide (within ``COINCIDE`` at every time) are drawn
+  ``RUN_OFFSET`` apart to the picture's right (or up), and their key entries say so
+  (:func:`run_offsets`); nothing else (numbers, JSON, figures) is shifted;
 - a key fixed to the camera names each run's colour (:func:`add_key`); the HTML
   export and the snapshots show the animation's time (:data:`TIME_LABEL`).
 
@@ -31,6 +36,7 @@ SIGHUP, SIGQUIT, SIGTERM and, on Linux, SIGKILL), and every wait on it is bounde
 """
 import contextlib
 import ctypes
+import math
 import os
 import queue
 import select
@@ -47,11 +53,12 @@ import numpy as np
 
 from ..math_utils import quat_to_R
 from .files import atomic_path, atomic_write
-from .plotting import FIGURE_DIR
+from .plotting import FIGURE_DIR, PALETTE, run_color_int
+from .runs import run_label
+from .tables import file_list, wrap
 
 ARM = 0.0325                          # arm offset of the model (m), as the vehicles'
-COLORS = (0xff6a00, 0x1f77b4, 0x2ca02c, 0x9467bd, 0x8c564b, 0xe377c2, 0x17becf,
-          0xbcbd22, 0x000000, 0xd62728)
+COLORS = tuple(run_color_int(i) for i in range(len(PALETTE)))   # the figures' run colours
 FRAME_STRIDE = 1                      # one animation keyframe per simulation step (100 fps)
 CHROMIUM_CANDIDATES = ("chromium", "chromium-browser", "google-chrome")
 
@@ -291,7 +298,7 @@ def add_vehicle(vis, color):
     import meshcat.geometry as g
     import meshcat.transformations as tf
     body = g.MeshLambertMaterial(color=color)
-    dark = g.MeshLambertMaterial(color=0x333333)
+    dark = body                        # the whole vehicle in its run's colour
     rotor = g.MeshLambertMaterial(color=0x555555, opacity=0.6, transparent=True)
     vis["body"].set_object(g.Box([0.6 * ARM, 0.6 * ARM, 0.25 * ARM]), body)
     for i, (x, y) in enumerate(((ARM, -ARM), (-ARM, -ARM), (-ARM, ARM), (ARM, ARM))):
@@ -353,7 +360,7 @@ CAMERA_DISTANCE = 100.0               # camera units from the origin, far from t
 VIEW_3D = (-1.0, -1.4, 1.1)          # three-quarter view: from front-left, above (world frame)
 VIEW_2D = (0.0, -1.0, 0.0)            # the planar x-z plane seen face-on, looking along +y
 VEHICLE_RADIUS = 1.6 * ARM            # the model's radius: arm tip plus rotor disc (m)
-VEHICLE_ON_SCREEN = 0.14              # its drawn radius (camera units: 50 px of 720)
+VEHICLE_ON_SCREEN = 0.14              # its drawn radius at most (camera units: 50 px of 720)
 GOAL_RADIUS = 0.02                    # m: the goal's ball (the reference's last point)
 GOAL_ON_SCREEN = 0.018                # its drawn radius (camera units: 6.5 px of 720)
 MIN_SPAN = 0.6                        # m: the framed box is at least this wide and high
@@ -363,6 +370,13 @@ GRID_BEHIND = 0.01                    # 2D: the grid lies just behind the vehicl
 BACKGROUND = [1.0, 1.0, 1.0]          # white: the grid and the key read as on paper
 KEY_FONT = 10                         # pt (1 pt = 1.39 px of the 960 x 720 frame)
 KEY_ROWS = 4                          # the key's entries fill columns of at most 4
+#: The key's last lines: the vehicle's drawn scale and the scale bar's length.
+KEY_NOTES = lambda magnify, bar: [f"vehicle drawn {magnify}× its size (9.2 cm motor to motor)",
+                                  f"black bar: {bar}"]
+SCALE_BAR_PX = 5                      # the scale bar's thickness (px of 720, at least)
+TRAIL_OFFSETS = ((1, 0), (-1, 0), (0, 1), (0, -1))   # px: the trail drawn 3 px wide
+COINCIDE = 0.05                       # m: runs flown this close at every time coincide ...
+RUN_OFFSET = 0.3                      # m: ... and are drawn this far apart (right or up)
 TIME_LABEL_PX = 30                    # height of the snapshot's time label (px)
 DISCRETE = 2300                       # three.js InterpolateDiscrete: a key holds until the next
 
@@ -377,10 +391,41 @@ def view_basis(planar):
     return w, right, np.cross(right, -w)
 
 
-def scene_points(results, planar):
-    """Every run's flown and desired positions in the world frame (m), ``(N, 3)``."""
-    return np.concatenate([world_points(p, planar) for r in results
+def scene_points(results, planar, offsets=None):
+    """Every run's flown and desired positions in the world frame (m), ``(N, 3)``, each
+    run shifted by its drawn offset (:func:`run_offsets`)."""
+    offsets = np.zeros((len(results), 3)) if offsets is None else offsets
+    return np.concatenate([world_points(p, planar) + o for r, o in zip(results, offsets)
                            for p in (r.log.p, r.log.ref.p)])
+
+
+def run_offsets(results, planar):
+    """The shift (world frame, m) each run is drawn with, ``(n, 3)``: a run whose flown
+    path is within ``COINCIDE`` of an earlier run's at every common time is drawn
+    ``RUN_OFFSET`` further than the last run it coincides with, to the picture's right,
+    or up where its path spans less height than width (a shift along a path would not
+    part it), so that runs flying the same path are told apart; the others are not
+    shifted."""
+    _, right, up = view_basis(planar)
+    shifts = np.zeros((len(results), 3))
+    for i, a in enumerate(results):
+        q = world_points(a.log.p, planar)
+        aside = up if np.ptp(q @ up) < np.ptp(q @ right) else right
+        for j in range(i):
+            b = results[j]
+            n = min(len(a.log.p), len(b.log.p))
+            if (np.linalg.norm(a.log.p[:n] - b.log.p[:n], axis=1).max() < COINCIDE
+                    and np.linalg.norm(shifts[j]) + RUN_OFFSET > np.linalg.norm(shifts[i])):
+                shifts[i] = shifts[j] + RUN_OFFSET * aside
+    return shifts
+
+
+def shift_words(shift, planar):
+    """The key's words for a run's drawn shift: ", drawn 0.3 m right" ('' if none)."""
+    _, right, up = view_basis(planar)
+    words = [f"{d:g} m {name}" for d, name in ((round(float(shift @ right), 6), "right"),
+                                                 (round(float(shift @ up), 6), "up")) if d]
+    return ", drawn " + " and ".join(words) if words else ""
 
 
 def add_grid(vis, points, planar, cell=GRID_CELL):
@@ -410,26 +455,32 @@ def _running_box(values):
     return np.minimum.accumulate(values, axis=0), np.maximum.accumulate(values, axis=0)
 
 
-def framing(results, planar, steps, key_height=0.0):
+def framing(results, planar, steps, key_height=0.0, offsets=None):
     """Scale and offset of the scene at the given steps: ``(scale (n,), position (n, 3))``.
 
-    At step k the box framed holds, in the view plane, every run's flown and desired
-    positions up to step k (a run that ended stays at its last sample), at least
+    At step k the box framed holds, in the view plane, every run's flown positions up to
+    step k (a run that ended stays at its last sample), its start and its whole desired
+    path, at least
     ``MIN_SPAN`` wide and high. It is scaled to fill the frame below the key
     (``key_height`` camera units at the top), less ``EDGE`` at the edges and the drawn
     vehicle's radius ``VEHICLE_ON_SCREEN`` around it, and centred there. A world point
     ``p`` is drawn at ``scale * p + position`` (camera units; the camera looks at the
-    origin). The box only grows, so the scale only decreases.
+    origin). The box only grows, so the scale only decreases. Each run is framed where it
+    is drawn, shifted by its row of ``offsets`` (:func:`run_offsets`).
     """
     w, right, up = view_basis(planar)
     basis = np.stack([right, up, w])                         # rows: view coordinates
+    offsets = np.zeros((len(results), 3)) if offsets is None else offsets
     lows, highs = [], []
-    for r in results:
-        for p in (r.log.p, r.log.ref.p):
-            q = world_points(p, planar) @ basis.T                # (N, 3) view coordinates
-            low, high = _running_box(q[np.minimum(np.arange(steps[-1] + 1), len(q) - 1)])
-            lows.append(low[steps])
-            highs.append(high[steps])
+    for r, o in zip(results, offsets):
+        q = (world_points(r.log.p, planar) + o) @ basis.T        # (N, 3) view coordinates
+        low, high = _running_box(q[np.minimum(np.arange(steps[-1] + 1), len(q) - 1)])
+        lows.append(low[steps])
+        highs.append(high[steps])
+        d = (np.concatenate([world_points(r.log.ref.p, planar),
+                             world_points(r.log.p[:1], planar)]) + o) @ basis.T
+        lows.append(np.broadcast_to(d.min(axis=0), (len(steps), 3)))  # the whole desired
+        highs.append(np.broadcast_to(d.max(axis=0), (len(steps), 3)))  # path and the start
     low, high = np.min(lows, axis=0), np.max(highs, axis=0)
     centre = (low + high) / 2
     span = np.maximum(high - low, MIN_SPAN)
@@ -454,7 +505,8 @@ def add_camera(vis, planar):
 
 
 def key_image(labels, colors, dpi=200):
-    """The key (a swatch of each run's colour and its name) as a PNG; returns
+    """The key (a swatch of each run's colour and its name, then the notes of
+    :data:`KEY_NOTES`) as a PNG; returns
     ``(png bytes, (width, height) in px of the 960 x 720 frame)``.
 
     Entries fill columns of ``KEY_ROWS``; fewer columns when the key would be wider than
@@ -466,6 +518,8 @@ def key_image(labels, colors, dpi=200):
     from matplotlib.lines import Line2D
     frame_dpi = 100                                  # 1 inch = 100 px of the frame
     handles = [Line2D([], [], color=f"#{c:06x}", lw=4) for c in colors]
+    handles += [Line2D([], [], color="none"),                 # the notes: vehicle, scale bar
+                Line2D([], [], color="black", lw=3)][:len(labels) - len(colors)]
     ncol = -(-len(labels) // KEY_ROWS)
     while True:
         fig = Figure(figsize=(FRAME_SIZE[0] / frame_dpi, FRAME_SIZE[1] / frame_dpi),
@@ -479,7 +533,7 @@ def key_image(labels, colors, dpi=200):
         if box.width <= FRAME_SIZE[0] * 2 / 3 or ncol == 1:
             break
         ncol -= 1
-    inches = box.transformed(fig.dpi_scale_trans.inverted()).padded(0.02)
+    inches = box.transformed(fig.dpi_scale_trans.inverted()).padded(0.06)
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=dpi, bbox_inches=inches, transparent=True)
     return buffer.getvalue(), (inches.width * frame_dpi, inches.height * frame_dpi)
@@ -500,6 +554,30 @@ def add_key(vis, labels, colors):
     key.set_transform(_translation([-HALF_WIDTH + EDGE / 2 + w / 2,
                                     HALF_HEIGHT - EDGE / 2 - h / 2, -CAMERA_DISTANCE / 5]))
     return max(h, TIME_LABEL_PX * unit) + EDGE / 2
+
+
+def nice_below(value):
+    """The largest of 1, 1.5, 2, 3, 5, 7.5 x 10^k at most ``value`` (> 0)."""
+    k = math.floor(math.log10(value))
+    return max(m * 10.0 ** k for m in (1, 1.5, 2, 3, 5, 7.5) if m * 10.0 ** k <= value * (1 + 1e-9))
+
+
+def add_scale_bar(vis, length, scale, anim):
+    """A black bar of ``length`` metres fixed to the camera at the frame's bottom-left,
+    its drawn length animated with the framing's ``scale`` (n,): at every time it is as
+    long as ``length`` metres of the picture plane (orthographic view: any length
+    parallel to the screen)."""
+    import meshcat.geometry as g
+    unit = 2 * HALF_HEIGHT / FRAME_SIZE[1]                  # camera units per frame pixel
+    bar = vis["/Cameras/default/rotated/<object>/scale_bar"]
+    bar.set_object(g.Box([length, SCALE_BAR_PX * unit, 1e-4]),
+                   g.MeshBasicMaterial(color=0x000000, depthTest=False, depthWrite=False))
+    longest = length * float(np.max(scale))
+    bar.set_transform(_translation([-HALF_WIDTH + EDGE + longest / 2,
+                                    -HALF_HEIGHT + EDGE + SCALE_BAR_PX * unit,
+                                    -CAMERA_DISTANCE / 5]))
+    _track(anim, bar, "scale", "vector3",
+           np.column_stack([scale, np.ones_like(scale), np.ones_like(scale)]))
 
 
 def _translation(p):
@@ -560,21 +638,37 @@ def build_scene(vis, results):
     vis["/Axes"].set_property("visible", False)
     add_camera(vis, planar)
     colors = [COLORS[i % len(COLORS)] for i in range(len(results))]
-    key_height = add_key(vis, [r.run.variant for r in results], colors)
-    for result, color in zip(results, colors):
+    offsets = run_offsets(results, planar)
+    labels = [run_label(r.run) + shift_words(o, planar) for r, o in zip(results, offsets)]
+    dt = results[0].log.t[1] - results[0].log.t[0] if len(results[0].log.t) > 1 else 0.01
+    n_frames = -(-max(len(r.log.t) for r in results) // FRAME_STRIDE)
+    steps = np.arange(n_frames) * FRAME_STRIDE
+    _, (_, key_px) = key_image(labels + KEY_NOTES("1", "1 m"), colors)   # its size only
+    key_height = key_px * 2 * HALF_HEIGHT / FRAME_SIZE[1]
+    key_height = max(key_height, TIME_LABEL_PX * 2 * HALF_HEIGHT / FRAME_SIZE[1]) + EDGE / 2
+    scale, position = framing(results, planar, steps, key_height, offsets)
+    magnify = nice_below(VEHICLE_ON_SCREEN / VEHICLE_RADIUS / scale.max())
+    bar = nice_below(0.2 * 2 * HALF_WIDTH / scale[-1])       # a fifth of the frame, at most
+    add_key(vis, labels + KEY_NOTES(f"{magnify:g}", f"{bar:g} m"), colors)
+    pixel = 1.0 / (scale.min() * FRAME_SIZE[1] / (2 * HALF_HEIGHT))   # m per px, at most
+    _, right, up = view_basis(planar)
+    for result, color, shift in zip(results, colors, offsets):
         log, run_vis = result.log, vis["runs"][result.run.variant]
+        if shift.any():                                      # the whole run drawn shifted
+            run_vis.set_transform(tf.translation_matrix(shift))
         add_vehicle(run_vis["quad"], color)
         desired = world_points(log.ref.p, planar)
         add_line(run_vis["desired"], desired, 0x888888, 1)
         run_vis["goal"].set_object(g.Sphere(GOAL_RADIUS), g.MeshLambertMaterial(color=0x888888))
         run_vis["goal"].set_transform(tf.translation_matrix(desired[-1]))
-        add_line(run_vis["trail"], world_points(log.p, planar), color, 2)
-    add_grid(vis["grid"], scene_points(results, planar), planar)
+        points = world_points(log.p, planar)
+        add_line(run_vis["trail"], points, color, 2)
+        for k, offset in enumerate(TRAIL_OFFSETS):          # widen the 1-px WebGL line
+            add_line(run_vis["trail"][f"w{k}"], points + pixel * (offset[0] * right
+                                                                  + offset[1] * up), color, 2)
+    add_grid(vis["grid"], scene_points(results, planar, offsets), planar)
 
-    dt = results[0].log.t[1] - results[0].log.t[0] if len(results[0].log.t) > 1 else 0.01
     anim = Animation(default_framerate=1.0 / (dt * FRAME_STRIDE))
-    n_frames = -(-max(len(r.log.t) for r in results) // FRAME_STRIDE)
-    steps = np.arange(n_frames) * FRAME_STRIDE
     for result in results:
         run_vis = vis["runs"][result.run.variant]
         T = poses(result.log, planar)[np.minimum(steps, len(result.log.t) - 1)]
@@ -584,12 +678,15 @@ def build_scene(vis, results):
         drawn = np.minimum(steps, len(result.log.t) - 1) + 1     # points 0..k at step k
         _track(anim, run_vis["trail"]["<object>"], "geometry[drawRange].count", "number",
                [int(n) for n in drawn], discrete=True)
-    scale, position = framing(results, planar, steps, key_height)
-    size = np.repeat((VEHICLE_ON_SCREEN / VEHICLE_RADIUS / scale)[:, None], 3, axis=1)
+        for k in range(len(TRAIL_OFFSETS)):
+            _track(anim, run_vis["trail"][f"w{k}"]["<object>"], "geometry[drawRange].count",
+                   "number", [int(n) for n in drawn], discrete=True)
+    size = np.full((len(steps), 3), magnify)              # drawn at one stated scale
     goal = np.repeat((GOAL_ON_SCREEN / GOAL_RADIUS / scale)[:, None], 3, axis=1)
     for result in results:                        # vehicles and goals keep their size on screen
         _track(anim, vis["runs"][result.run.variant]["quad"], "scale", "vector3", size)
         _track(anim, vis["runs"][result.run.variant]["goal"], "scale", "vector3", goal)
+    add_scale_bar(vis, bar, scale, anim)
     _track(anim, vis, "position", "vector3", position)
     _track(anim, vis, "scale", "vector3", np.repeat(scale[:, None], 3, axis=1))
     vis.set_animation(anim, play=True, repetitions=1)
@@ -654,8 +751,9 @@ SEEK_SCRIPT = """
 </body>"""
 
 
-def snapshot(html, time, path, chromium=None, size=FRAME_SIZE, timeout=90):
-    """Render ``html`` at simulated ``time`` (s) to the PNG ``path`` with headless Chromium."""
+def snapshot(html, time, path, chromium=None, size=FRAME_SIZE, timeout=90, scale=1.0):
+    """Render ``html`` at simulated ``time`` (s) to the PNG ``path`` with headless Chromium,
+    ``scale`` x ``size`` pixels (lines, text and the key scaled alike)."""
     chromium = chromium or find_chromium()
     if chromium is None:
         raise FileNotFoundError("no Chromium found: install the Debian package 'chromium' "
@@ -671,6 +769,7 @@ def snapshot(html, time, path, chromium=None, size=FRAME_SIZE, timeout=90):
                "--disable-gpu", "--disable-background-networking", "--no-first-run",
                "--disable-component-update", "--disable-sync", "--hide-scrollbars",
                f"--user-data-dir={tmp}/profile", f"--window-size={size[0]},{size[1]}",
+               f"--force-device-scale-factor={scale:g}",
                "--virtual-time-budget=3000", f"--screenshot={shot}", page_file.as_uri()]
         returncode, stderr = _run_chromium(cmd, timeout, tmp)
         if shot.stat().st_size == 0:          # atomic_path made it empty; Chromium wrote nothing
@@ -729,7 +828,7 @@ def snapshot_paths(results, times, directory=FIGURE_DIR):
 
 
 # ---------------------------------------------------------------- front end
-def present(results, html=None, snapshots=(), wait=True, out=None, err=None):
+def present(results, html=None, snapshots=(), wait=True, out=None, err=None, scale=1.0):
     """Animate ``results`` in meshcat; optionally export HTML and take snapshots.
 
     Parameters
@@ -756,31 +855,31 @@ def present(results, html=None, snapshots=(), wait=True, out=None, err=None):
         return True
     try:
         with session() as vis:
-            return _present(vis, shown, html, tuple(snapshots), wait, out, err)
+            return _present(vis, shown, html, tuple(snapshots), wait, out, err, scale)
     except VisualizerUnavailable as exc:
-        print(f"meshcat {exc.what} ({exc}); continuing without animation", file=err)
+        print(wrap(f"meshcat {exc.what} ({exc}); continuing without animation"), file=err)
         return not (html or snapshots)
 
 
-def _present(vis, results, html_path, snapshots, wait, out, err):
+def _present(vis, results, html_path, snapshots, wait, out, err, scale=1.0):
     duration = build_scene(vis, results)
-    print(f"\nmeshcat: open {vis.url()} to watch the animation ({duration:.1f} s at real "
-          "time; replay with 'reset' and 'play' under Animations; each run can be hidden "
-          "under Scene > runs)", file=out)
+    print("\n" + wrap(f"meshcat: open {vis.url()} to watch the animation ({duration:.1f} s "
+                      "at real time; replay with 'reset' and 'play' under Animations; each "
+                      "run can be hidden under Scene > runs)"), file=out)
     ok = True
     html = offline_html(vis) if (html_path or snapshots) else None
     if html_path:
         atomic_write(html_path, html)
-        print(f"meshcat: standalone HTML written to {html_path}", file=out)
+        print(wrap(f"meshcat: standalone HTML written to {html_path}"), file=out)
     if snapshots:
         try:
             paths = snapshot_paths(results, snapshots)
             paths[0].parent.mkdir(parents=True, exist_ok=True)
             for t, path in zip(snapshots, paths):
-                snapshot(html, t, path)
-            print("meshcat: snapshots " + ", ".join(str(p) for p in paths), file=out)
+                snapshot(html, t, path, scale=scale)
+            print(file_list("meshcat: snapshots", paths), file=out)
         except (FileNotFoundError, RuntimeError, subprocess.TimeoutExpired) as exc:
-            print(f"--snapshots failed: {exc}", file=err)
+            print(wrap(f"--snapshots failed: {exc}"), file=err)
             ok = False
     if wait:
         wait_for_enter(out)
