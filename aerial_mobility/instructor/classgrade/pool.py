@@ -81,9 +81,13 @@ def worker_main(parent, python=None):
         sys.executable = python
     limit_resources()
 
-    def stop(signum, frame):
-        raise KeyboardInterrupt(signal.Signals(signum).name)
-    for name in ("SIGTERM", "SIGINT", "SIGHUP"):
+    names = ("SIGTERM", "SIGINT", "SIGHUP")
+
+    def stop(signum, frame):            # once: the parent-death signal comes again for each
+        for name in names:              # thread of the dying class process, and a repeat
+            signal.signal(getattr(signal, name), signal.SIG_IGN)   # must not cut the
+        raise KeyboardInterrupt(signal.Signals(signum).name)       # grade's cleanup short
+    for name in names:
         signal.signal(getattr(signal, name), stop)
     replies = os.fdopen(os.dup(1), "w", buffering=1)
     os.dup2(2, 1)                                            # stray prints go to the log

@@ -84,8 +84,16 @@ def _tied_to(parent, bounds=None):
 
 @contextlib.contextmanager
 def _forwarding_signals(proc_holder):
-    """SIGTERM / SIGINT / SIGHUP to the grader end the graded process group first."""
+    """SIGTERM / SIGINT / SIGHUP to the grader end the graded process group first. The first
+    one ends the grade: those signals are ignored from then on (not restored), so that a
+    repeat cannot interrupt the grade's cleanup (a parent-death signal comes once per thread
+    of a dying parent, as the kernel hands the grader from one to the next)."""
+    fired = []
+
     def handler(signum, frame):
+        fired.append(signum)
+        for sig in previous:
+            signal.signal(sig, signal.SIG_IGN)
         proc = proc_holder.get("proc")
         if proc is not None and proc.poll() is None:
             with contextlib.suppress(ProcessLookupError, PermissionError):
@@ -100,8 +108,9 @@ def _forwarding_signals(proc_holder):
     try:
         yield
     finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
+        if not fired:
+            for sig, old in previous.items():
+                signal.signal(sig, old)
 
 
 def run_graded(project, top, hidden, time_limit, test_time_limit=None, lock=None,
