@@ -334,8 +334,9 @@ def _monitor(conn, base_path, client):
 def serve(folder, parent):
     """The server: it ends with the class (SIGTERM as its parent-death signal, or its
     parent gone) and removes its folder then, also when the class was killed."""
-    def stop(signum, frame):
-        raise SystemExit(0)
+    def stop(signum, frame):            # once: a repeat (the parent-death signal comes for
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)   # each thread of the dying class)
+        raise SystemExit(0)                             # must not cut the rmtree short
     signal.signal(signal.SIGTERM, stop)
     me = os.getpid()
     with contextlib.suppress(OSError, AttributeError):
