@@ -119,6 +119,11 @@ def isolate(config):
     mounted = False
     if libc.unshare(CLONE_NEWNS) == 0:
         _check(libc.mount(None, b"/", None, MS_REC | MS_PRIVATE, None), "mount private")
+        try:                                 # /tmp: the only place it can write, bounded;
+            mount_tmpfs(os.path.join(jail, "tmp"), config.bounds["tmpfs"])   # first, so
+        except (OSError, KeyError) as exc:   # that a Python (a venv) under /tmp is bound
+            notes.append(f"no private tmpfs for /tmp ({getattr(exc, 'strerror', exc)}): the "
+                         "student's code could write to the host's disk (64 MiB per file)")
         for root in python_roots():
             target = os.path.join(jail, root.lstrip("/"))
             os.makedirs(target, mode=0o755, exist_ok=True)
@@ -147,11 +152,6 @@ def isolate(config):
                               MS_BIND | MS_REMOUNT | MS_RDONLY | MS_NOSUID | MS_NODEV, None),
                    f"read-only {source}")
         mounted = True
-        try:                                 # /tmp: the only place it can write, bounded
-            mount_tmpfs(os.path.join(jail, "tmp"), config.bounds["tmpfs"])
-        except (OSError, KeyError) as exc:
-            notes.append(f"no private tmpfs for /tmp ({getattr(exc, 'strerror', exc)}): the "
-                         "student's code could write to the host's disk (64 MiB per file)")
     else:
         notes.append("no mount namespace: only the preloaded libraries can be imported")
         for name in EXTRA_PRELOAD:
