@@ -49,8 +49,39 @@ def test_a_launch_has_the_path_of_a_fresh_interpreter(server, tmp_path):
     served_path, served_numpy = json.loads(served.stdout)
     assert served_path == real_path and served_path[:2] == ["", str(tmp_path / "on the path")]
     assert (real_numpy, served_numpy) == (False, True)       # served: the imports shared
-    isolated = launch(server.python, "-I", "-c", SHOW, cwd=tmp_path, env=env)
-    assert json.loads(isolated.stdout)[1] is False           # -I: a fresh interpreter
+    show = SHOW.replace("sys.path,", "sys.path, sys.executable,")
+    real = launch(sys.executable, "-I", "-c", show, cwd=tmp_path, env=env)
+    isolated = launch(server.python, "-I", "-c", show, cwd=tmp_path, env=env)
+    assert real.returncode == isolated.returncode == 0, isolated.stderr
+    real_path, real_python, real_numpy = json.loads(real.stdout)
+    served_path, served_python, served_numpy = json.loads(isolated.stdout)
+    # -I (the sandbox's worker): the path and interpreter of a fresh isolated one, neither
+    # PYTHONPATH nor the folder on it; the imports shared
+    assert (served_path, served_python) == (real_path, real_python) == (real_path, sys.executable)
+    assert str(tmp_path / "on the path") not in served_path and "" not in served_path
+    assert (real_numpy, served_numpy) == (False, True)
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="a PID namespace of its own needs root")
+def test_from_a_pid_namespace_of_its_own_only_the_sandbox_worker_is_served(server, tmp_path):
+    """The graded test process is PID 1 of its own namespace: its workers (``python -I``)
+    start through the server, every other run stays a child that ends with the namespace."""
+    import json
+    inner = textwrap.dedent(f"""
+        import ctypes, json, os, subprocess, sys
+        assert ctypes.CDLL(None, use_errno=True).unshare(0x20000000) == 0   # CLONE_NEWPID
+        child = os.fork()
+        if child == 0:                       # PID 1 of the new namespace
+            out = [json.loads(subprocess.run([{server.python!r}, *args, {SHOW!r}],
+                                             capture_output=True, text=True).stdout)[1]
+                   for args in (["-c"], ["-I", "-c"])]
+            print(json.dumps([os.getpid()] + out), flush=True)
+            os._exit(0)
+        os.waitpid(child, 0)
+    """)
+    done = launch(sys.executable, "-c", inner, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout) == [1, False, True]        # -c: fresh; -I: served
 
 
 def test_exit_status_and_signals_are_the_runs(server, tmp_path):

@@ -240,3 +240,24 @@ def test_results_json_carries_the_whole_paragraph_check_prints(tmp_path):
     for nodeid, reason in failed.items():
         assert outputs[nodeid] == reason
         assert " ".join(reason.split()) == " ".join(printed[nodeid].split()), nodeid
+
+
+def test_only_the_files_of_graded_tests_are_collected_and_they_hold_every_graded_test():
+    """The grade collects the test files with a problem's marker (the others, the tests of
+    figures, viewer and command line, cost a second or two a grade to import): every test a
+    problem's marker selects in the public tests lies in one of them."""
+    from aerial_mobility.instructor.grading.run import graded_test_files
+    from aerial_mobility.problems import PROBLEMS, marker
+    selection = " or ".join(marker(p) for p in PROBLEMS)
+    listed = subprocess.run(
+        [sys.executable, "-m", "pytest", "--collect-only", "-q", "-p", "no:cacheprovider",
+         "-o", "addopts=", "-m", selection, "tests", "--ignore=tests/instructor"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert listed.returncode == 0, listed.stdout[-2000:]
+    selected = {line.split("::")[0] for line in listed.stdout.splitlines() if "::" in line}
+    graded = {str(p.relative_to(ROOT)) for p in graded_test_files([ROOT / "tests"])}
+    assert selected and selected <= graded, (selected, graded)
+    assert "tests/test_plotting.py" not in graded and "tests/test_cli.py" not in graded
+    hidden = graded_test_files([grading.HIDDEN_TESTS])
+    assert sorted(p.name for p in hidden) == sorted(
+        p.name for p in grading.HIDDEN_TESTS.glob("test_*.py"))

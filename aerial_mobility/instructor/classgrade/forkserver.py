@@ -60,6 +60,7 @@ args = sys.argv[1:]
 def real():
     os.execv(PYTHON, [PYTHON] + args)
 if not (args[:2] == ["-m", "pytest"] or args[:1] == ["-c"] and len(args) > 1
+        or args[:2] == ["-I", "-c"] and len(args) > 2
         or args and args[0].endswith(".py") and not args[0].startswith("-")):
     real()
 parent = os.getppid()
@@ -132,17 +133,25 @@ def _proc_status(pid, field):
     return []
 
 
-def _same_world(pid):
-    """Is the client in this server's root and namespaces (not in a jail)?"""
+PID_NAMESPACES = ("pid", "pid_for_children")
+
+
+def _world_of(pid):
+    """``"same"``: the client is in this server's root and namespaces; ``"own pids"``: the
+    same but for a PID namespace of its own (the graded test process, PID 1 of its own);
+    ``None``: another root or namespace (a jail, a container)."""
     try:
         if os.readlink(f"/proc/{pid}/root") != "/":
-            return False
+            return None
+        pids_differ = False
         for ns in os.listdir("/proc/self/ns"):
             if os.readlink(f"/proc/{pid}/ns/{ns}") != os.readlink(f"/proc/self/ns/{ns}"):
-                return False
+                if ns not in PID_NAMESPACES:
+                    return None
+                pids_differ = True
     except OSError:
-        return False
-    return True
+        return None
+    return "own pids" if pids_differ else "same"
 
 
 def _receive(conn):
@@ -209,6 +218,9 @@ def _become(request, fds, who, base_path, client):
         os.environ.clear()
         os.environ.update(env)
         argv = [str(a) for a in request["argv"]]
+        isolated = argv[0] == "-I"          # python -I -c CODE: the sandbox's worker
+        if isolated:
+            argv = argv[1:]
         if argv[0] == "-m":
             first = who["cwd"]
         elif argv[0] == "-c":
@@ -216,12 +228,13 @@ def _become(request, fds, who, base_path, client):
         else:
             first = os.path.dirname(os.path.abspath(argv[0]))
         extra = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
-        sys.path[:] = [first] + extra + base_path
+        sys.path[:] = list(base_path) if isolated else [first] + extra + base_path
         sys.path_importer_cache.clear()
         import importlib
         importlib.invalidate_caches()
         sys.dont_write_bytecode = bool(env.get("PYTHONDONTWRITEBYTECODE"))
-        sys.executable = client
+        if not isolated:                  # the worker keeps the real interpreter's
+            sys.executable = client       # (the client is outside its jail)
         tempfile.tempdir = None
         unbuffered = bool(env.get("PYTHONUNBUFFERED"))
         for stream, fd in ((sys.stdout, 1), (sys.stderr, 2)):
@@ -281,9 +294,13 @@ def _monitor(conn, base_path, client):
     try:
         pid, uid, gid = struct.unpack("3i", conn.getsockopt(
             socket.SOL_SOCKET, socket.SO_PEERCRED, struct.calcsize("3i")))
-        if not _same_world(pid):
+        world = _world_of(pid)
+        if world is None:
             os._exit(0)                                   # the client runs the real python
         request, fds = _receive(conn)
+        if world != "same" and request.get("argv", [None])[0] != "-I":
+            os._exit(0)     # from a PID namespace of its own, only the sandbox's worker:
+            #                 the other runs must end with that namespace, as children do
         who = {"pid": pid, "uid": uid, "gid": gid,
                "groups": [int(g) for g in _proc_status(pid, "Groups")],
                "umask": int(_proc_status(pid, "Umask")[0], 8),

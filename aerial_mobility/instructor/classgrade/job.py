@@ -142,7 +142,8 @@ def grade_options(options):
     """The single grade's :class:`grading.GradeOptions` for the class's ``options``."""
     return grading.GradeOptions(hidden=options["hidden"], unisolated=options["unisolated"],
                                 time_limit=options["time_limit"],
-                                test_time_limit=options["test_time_limit"])
+                                test_time_limit=options["test_time_limit"],
+                                served=bool(options.get("served")))
 
 
 def grade_one(sub, inspection, options):

@@ -51,15 +51,16 @@ def limit_resources():
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)            # EFBIG, not a killed grade
 
 
-def run_job(request):
-    """Grade one job and store its signed record; never raises for a submission's sake."""
+def run_job(request, served=False):
+    """Grade one job and store its signed record; never raises for a submission's sake.
+    ``served``: ``sys.executable`` is the fork server's client."""
     sub = Submission(request["id"], Path(request["path"]) if request["path"] else None,
                      request["names"], request["emails"], request["sids"])
     inspection = job.Inspection(**request["inspection"])
     secret = cache.load_secret(request["secret"], create=False)
     start = time.monotonic()
     try:
-        record = job.grade_one(sub, inspection, request["options"])
+        record = job.grade_one(sub, inspection, dict(request["options"], served=served))
     except Exception as exc:                                 # a grader bug: one line, go on
         record = job.record_of(sub, inspection, job.GRADER_ERROR,
                                f"the grader failed: {type(exc).__name__}: {exc}",
@@ -94,7 +95,7 @@ def worker_main(parent, python=None):
     try:
         for line in sys.stdin:
             request = json.loads(line)
-            run_job(request)
+            run_job(request, served=bool(python))
             replies.write(json.dumps({"id": request["id"]}) + "\n")
     except KeyboardInterrupt:
         return 130

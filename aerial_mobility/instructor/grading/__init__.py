@@ -78,7 +78,8 @@ def grade_with(submission, options):
                 notes.append(bounds.describe())
         else:
             notes.insert(0, unisolated_note())
-        config = worker_config(project, top, jail, uid, options.time_limit, bounds)
+        config = worker_config(project, top, jail, uid, options.time_limit, bounds,
+                               served=options.served)
         (top / "trusted" / "sandbox.json").write_text(config.to_json())
         records, tail, timed_out = run_graded(project, top, hidden is not None,
                                               options.time_limit, options.test_time_limit,

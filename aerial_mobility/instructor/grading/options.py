@@ -27,6 +27,9 @@ class GradeOptions:
     test_time_limit: Optional[float] = None
     #: Keep the grade's folder (debugging the grader; printed on stderr).
     keep: bool = False
+    #: In a class: ``sys.executable`` is the class's fork server's client
+    #: (:mod:`..classgrade.forkserver`), through which the sandbox's workers start too.
+    served: bool = False
 
     def __post_init__(self):
         if not self.time_limit > 0 or not (self.test_time_limit is None

@@ -12,6 +12,7 @@ student's processes in their own namespaces inside).
 import contextlib
 import ctypes
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -68,6 +69,16 @@ while True:
 os._exit(os.waitstatus_to_exitcode(status) & 0xFF)
 """
 _PRCTL = ctypes.CDLL(None, use_errno=True).prctl
+#: A problem's marker in a test file's text (``@pytest.mark.A2(weight=...)``).
+GRADED_MARK = re.compile(r"\bmark\.(?:%s)\b" % "|".join(marker(p) for p in PROBLEMS))
+
+
+def graded_test_files(folders):
+    """The test files (``test_*.py``) in ``folders`` that hold graded tests, a problem's
+    marker in their text: only they are collected (importing the others, the tests of
+    the figures, the viewer and the command line, costs a second or two a grade)."""
+    return [path for folder in folders for path in sorted(folder.glob("test_*.py"))
+            if GRADED_MARK.search(path.read_text(encoding="utf-8", errors="replace"))]
 
 
 def _tied_to(parent, bounds=None):
@@ -121,7 +132,8 @@ def run_graded(project, top, hidden, time_limit, test_time_limit=None, lock=None
     count, ``time_limit`` counts the grade's CPU seconds (the wall clock stops it only
     at ``limits.STUCK_FACTOR`` times as many seconds: a busy machine costs no points)."""
     selection = " or ".join(marker(p) for p in PROBLEMS)
-    paths = ["tests"] + (["tests/hidden"] if hidden else [])
+    folders = [project / "tests"] + ([project / "tests" / "hidden"] if hidden else [])
+    paths = [str(p.relative_to(project)) for p in graded_test_files(folders)]
     read_fd, write_fd = os.pipe()
     trusted = top / "trusted"
     pythonpath = [str(project), str(trusted / "pin")] + (
@@ -139,7 +151,7 @@ def run_graded(project, top, hidden, time_limit, test_time_limit=None, lock=None
         try:
             proc = subprocess.Popen(
                 [sys.executable, "-c", LAUNCH, str(top), str(lock or "-"),
-                 "-q", "-p", "no:cacheprovider", "-p", PLUGIN_NAME,
+                 "-q", "--assert=plain", "-p", "no:cacheprovider", "-p", PLUGIN_NAME,
                  "--continue-on-collection-errors", "-o", "addopts=", "-m", selection,
                  "--rootdir", str(project), *paths],
                 cwd=project, env=env, stdin=subprocess.DEVNULL, stdout=log,

@@ -83,9 +83,10 @@ def give_jail_to(jail, uid):
     (jail / "tmp").chmod(0o700)
 
 
-def worker_config(project, top, jail, uid, time_limit, bounds=None):
+def worker_config(project, top, jail, uid, time_limit, bounds=None, served=False):
     """The worker's settings (read by the test process, which starts the workers);
-    ``bounds``: the grade's :class:`..sandbox.limits.Bounds` (and the rlimits with them)."""
+    ``bounds``: the grade's :class:`..sandbox.limits.Bounds` (and the rlimits with them);
+    ``served``: the workers start through the class's fork server."""
     student = {Path(rel).name for rel in student_files()}
     preload = sorted(p.stem for p in (project / "aerial_mobility").glob("*.py")
                      if p.name not in student and p.name != "__init__.py")
@@ -96,4 +97,5 @@ def worker_config(project, top, jail, uid, time_limit, bounds=None):
         limits={**rlimits(time_limit), **(bounds.rlimits() if bounds else {})},
         preload=tuple(preload), home=str(jail / "tmp"), log=str(top / "trusted" / "worker.log"),
         code=str(top / "trusted" / "pin" / SANDBOX_NAME), project=str(project),
-        reply_limit=time_limit, bounds=bounds.config(uid, uid) if bounds else {})
+        reply_limit=time_limit, bounds=bounds.config(uid, uid) if bounds else {},
+        served=served)

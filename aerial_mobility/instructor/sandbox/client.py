@@ -103,7 +103,8 @@ class Client(Codec):
         with open(cfg.log, "ab") as log:
             self.proc = subprocess.Popen(
                 [sys.executable, "-I", "-c", BOOT, cfg.code, cfg.to_json(),
-                 str(theirs.fileno()), str(os.getpid())], pass_fds=(theirs.fileno(),),
+                 str(theirs.fileno()), "0" if cfg.served else str(os.getpid())],
+                pass_fds=(theirs.fileno(),),
                 close_fds=True, stdin=subprocess.DEVNULL, stdout=log, stderr=log, env=env,
                 cwd=cfg.home, start_new_session=True)
         theirs.close()

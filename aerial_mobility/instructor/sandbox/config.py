@@ -48,6 +48,8 @@ class WorkerConfig:
     reply_limit: float = DEFAULT_REPLY_LIMIT    # seconds for one answer of the worker
     bounds: dict = dataclasses.field(default_factory=dict)   # the grade's groups, as
                                    # :meth:`.limits.Bounds.config` (empty: none)
+    served: bool = False           # workers start through the class's fork server
+                                   # (classgrade/forkserver.py): its imports are shared
 
     def to_json(self):
         return json.dumps(dataclasses.asdict(self))

@@ -520,7 +520,11 @@ DUNDERS = {"__len__": len, "__getitem__": lambda o, k: o[k],
 
 def main(config_text, fd, parent):
     """The worker: set up, isolate, import the student's package, serve the test process
-    (``parent``: its pid, the worker ends if it is gone)."""
+    (``parent``: its pid, the worker ends if it is gone; 0: started through the class's fork
+    server, whose monitor for this launch is the parent, and ends it when the test process
+    is gone)."""
+    if parent == 0:
+        parent = os.getppid()                  # checked again below, after the prctl
     config = WorkerConfig.from_json(config_text)
     if config.isolated:
         jail.enter_groups(config)              # before anything: the grade's bounds
