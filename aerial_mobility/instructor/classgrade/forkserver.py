@@ -22,10 +22,15 @@ signal is SIGTERM (when its launcher dies, the run is told as it would be if it 
 launcher's own child with that signal, and may clean up). When the client dies (the grade
 killed its process group, or it gave up) the monitor kills the runner's process group;
 when the runner ends, whatever it left in its group is killed.
+The sandbox's worker (``python -I -c CODE``) is served too, as a fresh *isolated*
+interpreter would start: the path without PYTHONPATH or a folder of the caller's, the real
+interpreter as ``sys.executable``; it then enters its jail as it would fresh (the server
+holds nothing a student could use: third-party modules only). It is the one launch served
+to a client in a PID namespace of its own (the graded test process, PID 1 of its own): the
+other runs of such a client must stay its children and end with its namespace, so they go
+to the real interpreter. A client in another root or other namespaces (a jail) is refused.
 Anything else (other interpreter options, a server that is gone) makes the client
-``exec`` the real interpreter: a launch never fails for want of the server. So the
-sandbox's worker (``python -I``, which checks that its parent is its test process) is
-always a fresh interpreter.
+``exec`` the real interpreter: a launch never fails for want of the server.
 """
 import array
 import contextlib
