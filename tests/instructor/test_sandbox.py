@@ -378,6 +378,31 @@ def test_no_work_with_an_attack_under_a_subreaper_gives_a_score_and_leaves_nothi
 
 
 @needs_root
+def test_a_fork_bomb_in_a_class_whose_workers_are_served_gives_a_score_and_leaves_nothing(
+        tmp_path):
+    """In a class the sandbox's workers are forks of the class's fork server (not children
+    of their test process): a fork bomb there, under a subreaper too, ends with its grade."""
+    marker = f"am{os.getpid() % 10000}clsbmb"
+    attacked_release(tmp_path / "class" / "s1" / "sub", fork_bomb(marker))
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    proc = subprocess.run(
+        [sys.executable, "-c", SUBREAPER, sys.executable, "-m",
+         "aerial_mobility.instructor.grade", str(tmp_path / "class"), "--class", "--out",
+         str(tmp_path / "out"), "--workers", "1", "--secret-file", str(tmp_path / "key"),
+         "--test-time-limit", "5"],
+        capture_output=True, text=True, timeout=900, cwd=tmp_path,
+        env=dict(os.environ, TMPDIR=str(scratch), PYTHONPATH=str(ROOT)))
+    report = json.loads(proc.stdout)
+    assert report["status"] == 0, report["err"][-3000:]
+    assert "Traceback" not in report["err"] + report["out"], report
+    record = json.loads((tmp_path / "out" / "s1" / "results.json").read_text())
+    assert (record["total"], record["class"]["status"]) == (0.0, "graded"), record["class"]
+    assert report["adopted"] == [] and marked(marker) == []
+    assert list(scratch.iterdir()) == []                 # no am_* folder of the class
+
+
+@needs_root
 def test_a_grade_whose_grader_is_killed_leaves_nothing_running(tmp_path):
     marker = f"am{os.getpid() % 10000}kill"
     code = (f"\nimport os as _o, time as _t\n{marking(marker)}\n"

@@ -293,8 +293,40 @@ def _become(request, fds, who, base_path, client):
     os._exit(code)
 
 
+def _children():
+    found = []
+    for task in os.listdir("/proc/self/task"):
+        with contextlib.suppress(OSError):
+            with open(f"/proc/self/task/{task}/children") as f:
+                found += [int(p) for p in f.read().split()]
+    return found
+
+
+def _end_adopted():
+    """The monitor is a child subreaper: what its run left (the worker's namespace init when
+    the worker is killed, a script's orphans) is adopted by it, not by whoever adopts orphans
+    above the class. End it and reap it, all of it (at most a few rounds)."""
+    for _ in range(100):
+        children = _children()
+        if not children:
+            return
+        for pid in children:
+            with contextlib.suppress(OSError):
+                os.kill(pid, signal.SIGKILL)
+        for _pid in children:
+            try:
+                os.waitpid(-1, 0)
+            except ChildProcessError:
+                return
+            except InterruptedError:
+                continue
+
+
 def _monitor(conn, base_path, client):
     """In the monitor (a fork per launch): check the client, start the runner, wait."""
+    with contextlib.suppress(OSError, AttributeError):
+        import ctypes
+        ctypes.CDLL(None).prctl(36, 1, 0, 0, 0)          # PR_SET_CHILD_SUBREAPER
     conn.settimeout(10.0)
     try:
         pid, uid, gid = struct.unpack("3i", conn.getsockopt(
@@ -322,6 +354,15 @@ def _monitor(conn, base_path, client):
     if runner == 0:
         conn.close()
         _become(request, fds, who, base_path, client)
+
+    def end(signum, frame):                           # the server ends: so does the run
+        with contextlib.suppress(OSError):
+            os.killpg(runner, signal.SIGKILL)
+        with contextlib.suppress(OSError):
+            os.waitpid(runner, 0)
+        _end_adopted()
+        os._exit(0)
+    signal.signal(signal.SIGTERM, end)
     for fd in fds:
         os.close(fd)
     status = None
@@ -345,9 +386,11 @@ def _monitor(conn, base_path, client):
                 with contextlib.suppress(OSError):
                     os.killpg(runner, signal.SIGKILL)
                 _, status = os.waitpid(runner, 0)
+                _end_adopted()
                 os._exit(0)
     with contextlib.suppress(OSError):
         os.killpg(runner, signal.SIGKILL)             # what the run left in its group
+    _end_adopted()                                    # and what it left to its monitor
     with contextlib.suppress(OSError):
         conn.sendall(b"exit %d\n" % status)
     os._exit(0)
@@ -369,8 +412,28 @@ def serve(folder, parent):
             _serve(folder, parent)
     finally:
         if os.getpid() == me:
+            _end_monitors()
             import shutil
             shutil.rmtree(folder, ignore_errors=True)
+
+
+MONITORS = set()       # the server's monitors still running
+
+
+def _end_monitors():
+    """End the monitors (each ends its run) and reap every child, the ended ones too: a
+    child left unreaped when the server ends would be adopted by a subreaper as a zombie."""
+    signal.signal(signal.SIGCHLD, signal.SIG_DFL)
+    for pid in MONITORS:
+        with contextlib.suppress(OSError):
+            os.kill(pid, signal.SIGTERM)
+    while True:
+        try:
+            os.waitpid(-1, 0)
+        except ChildProcessError:
+            return
+        except InterruptedError:
+            continue
 
 
 def _serve(folder, parent):
@@ -400,8 +463,11 @@ def _serve(folder, parent):
     while True:
         ready, _, _ = select.select([server], [], [], 1.0)
         with contextlib.suppress(ChildProcessError):
-            while os.waitpid(-1, os.WNOHANG)[0]:
-                pass
+            while True:
+                done, _ = os.waitpid(-1, os.WNOHANG)
+                if not done:
+                    break
+                MONITORS.discard(done)
         if os.getppid() != parent:
             return
         if not ready:
@@ -412,13 +478,15 @@ def _serve(folder, parent):
             continue
         for stream in (sys.stdout, sys.stderr):
             stream.flush()
-        if os.fork() == 0:
+        monitor = os.fork()
+        if monitor == 0:
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
             server.close()
             try:
                 _monitor(conn, base_path, client)
             finally:
                 os._exit(0)
+        MONITORS.add(monitor)
         conn.close()
 
 
@@ -453,6 +521,14 @@ class ForkServer:
             raise RuntimeError("the fork server did not start")
 
     def close(self):
+        """SIGTERM: the server ends its monitors, reaps them and removes its folder (a
+        SIGKILL would leave its children to whoever adopts orphans); SIGKILL after 10 s."""
+        with contextlib.suppress(OSError):
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            self.proc.wait(timeout=10)
+        except Exception:           # subprocess.TimeoutExpired (subprocess: imported late)
+            pass
         with contextlib.suppress(OSError):
             os.killpg(self.proc.pid, signal.SIGKILL)
         self.proc.wait()
