@@ -6,8 +6,12 @@ and the report against the report of commit cf26c80 (before issue 18), side by s
 Every command runs as a fresh process in a scratch folder (its figures go there, never
 under this tree's figures/), the commands of one comparison interleaved, ``--reps`` times;
 the script prints each command's median wall time and the ratios of the medians.
-Targets (issue 18): ``2d.py 2 --no-vis`` and ``quadrotor.py 3 --no-vis`` at most 2x the
-same command with ``--no-plot``; the report with ``--seeds 20`` at most 1/3 of cf26c80's.
+Targets (issues 18 and 27): ``2d.py 2 --no-vis`` and ``quadrotor.py 3 --no-vis`` at most 2x
+the same command with ``--no-plot``; the comparison figure of a question
+(``figures/<2d|3d>_q<N>_compare``) adds no wall time to ``2d.py 2 --no-vis`` (the main
+job; within 5 %, the spread of one run): the command with it against the same without it,
+both through a ``python -c`` wrapper that sets ``plotting.COMPARE_FIGURE``; the report
+with ``--seeds 20`` at most 1/3 of cf26c80's.
 
 The old report runs from ``git archive cf26c80`` unpacked into the scratch folder (nothing
 is checked out in this tree). Load from other processes slows both sides of a ratio alike
@@ -64,7 +68,20 @@ def compare(name, commands, reps, scratch):
     cpu = {label: statistics.median(c) for label, c in cpus.items()}
     first, second = list(commands)
     print(f"  CPU ratio {first} / {second}: {cpu[first] / cpu[second]:.2f}")
+    ratios = [a / b for a, b in zip(times[first], times[second])]
+    print(f"  wall ratio of each alternating pair: {', '.join(f'{r:.2f}' for r in ratios)}")
     return medians
+
+
+def wrapped(script, args, compare):
+    """``python -c`` running ``script`` with ``args`` as the script would run, the
+    comparison figure on or off (:data:`~aerial_mobility.course.plotting.COMPARE_FIGURE`)."""
+    code = ("import runpy, sys\n"
+            "from aerial_mobility.course import plotting\n"
+            f"plotting.COMPARE_FIGURE = {bool(compare)}\n"
+            f"sys.argv = {[str(script)] + list(args)!r}\n"
+            f"runpy.run_path({str(script)!r}, run_name='__main__')\n")
+    return [sys.executable, "-c", code]
 
 
 def main():
@@ -86,6 +103,14 @@ def main():
                                          "--no-plot": (base + ["--no-plot"], ROOT)},
                         args.reps, scratch)
             ratios[f"{script} {q}: figures / --no-plot"] = (m["figures"] / m["--no-plot"], 2.0)
+        script, q = ROOT / "2d.py", "2"
+        print(f"python 2d.py {q} --no-vis, with and without the comparison figure:")
+        m = compare("compare", {"with compare": (wrapped(script, [q, "--no-vis"], True), ROOT),
+                                "without compare": (wrapped(script, [q, "--no-vis"], False),
+                                                    ROOT)},
+                    args.reps, scratch)
+        ratios["2d.py 2: with / without compare"] = (m["with compare"] / m["without compare"],
+                                                     1.05)
         if not args.no_report:
             old = scratch / "old-tree"
             old.mkdir()

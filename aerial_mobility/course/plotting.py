@@ -933,6 +933,12 @@ def prepare(runs):
             _TEMPLATES[kind].fig.canvas.draw()
 
 
+#: Whether a :class:`Drawer` draws the question's comparison figure when not told:
+#: always, for the scripts; ``benchmarks/bench_figures.py`` sets it False (in the process it
+#: starts) to measure what the comparison figure adds to the main job.
+COMPARE_FIGURE = True
+
+
 class Drawer:
     """Draws and saves the figures of a question's runs, in worker processes while the
     main process simulates the next run (Linux, several runs, more than one core), else
@@ -943,7 +949,8 @@ class Drawer:
     """
 
     def __init__(self, runs, directory=FIGURE_DIR, show=False, workers=None, output=Output(),
-                 compare=True):
+                 compare=None):
+        compare = COMPARE_FIGURE if compare is None else compare
         cores = os.cpu_count() or 1
         show = show and display_available()
         if workers is None:
@@ -969,16 +976,17 @@ class Drawer:
     def paths(self):
         """The paths in the order the results were submitted, then the comparison
         figure's (waits for the workers)."""
-        compare = None
-        if self.compare and self.pool is not None:       # drawn by a worker meanwhile
-            compare = self.pool.submit(plot_compare, self.results, self.directory, self.output)
         if self.pool is None:
             paths = [plot_run(r, self.directory, self.show, self.output) for r in self.pending]
             if self.compare:
                 paths.append(plot_compare(self.results, self.directory, self.output))
             return paths
-        return [future.result() for future in self.pending] + (
-            [compare.result()] if compare is not None else [])
+        # The comparison figure is drawn here, in the main process, while the workers still
+        # draw the last runs' figures: queued behind them it would add its whole time to
+        # the job's (issue 27, point 6; benchmarks/bench_figures.py measures it).
+        compare = ([plot_compare(self.results, self.directory, self.output)]
+                   if self.compare else [])
+        return [future.result() for future in self.pending] + compare
 
     def __enter__(self):
         return self
