@@ -234,7 +234,7 @@ def _metrics_line(result):
 # Figures are drawn at the width of a text column (COLUMN = 6.5 in) with fonts of
 # at least MIN_POINTS there: pasted at that width, nothing needs scaling.
 FIG_WIDTH = COLUMN                 # in
-LEFT, RIGHT, TOP, BOTTOM = 0.64, 0.12, 0.52, 0.3   # in: y labels; title above; footer below
+LEFT, RIGHT, TOP, BOTTOM = 0.66, 0.12, 0.52, 0.3   # in: y labels (d-hat's accent); title; footer
 COL_GAP = 0.68                     # in between the two columns: the right panel's y label
 LEGEND_BAND, PANEL, TICK_BAND = 0.36, 0.92, 0.34  # in per row: legend, axes, x ticks + label
 ROW = LEGEND_BAND + PANEL + TICK_BAND
@@ -243,6 +243,8 @@ PANEL_WIDTH = (FIG_WIDTH - LEFT - RIGHT - (COLUMNS - 1) * COL_GAP) / COLUMNS
 LEGEND_FONT = FONT["legend"]       # pt: legends are sized from it
 MEAN_WINDOW = 0.1                  # s: the moving mean drawn over noisy rotor forces and d_hat
 OVERSHOOT_MARKED = 2.0             # %: a smaller peak is noise on a settled response: not marked
+PATH_ZOOM = 0.9                    # the 3D path box's zoom in its panel (0.8 where squat)
+PATH_SHIFT = 0.3                   # in: the 3D path panel reaches into the column gap
 TITLE_CHARACTERS = 96              # a title line (bold, FONT["title"]) fits the figure's width
 
 #: The axis labels (mathtext symbols, units in parentheses).
@@ -547,7 +549,9 @@ def _path_3d(ax, log):
     centre = (low + high) / 2
     for setter, c, s in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), centre, span):
         setter(c - 0.55 * s, c + 0.55 * s)
-    ax.set_box_aspect(span, zoom=0.9)
+    # A tall box (the spiral) is limited by the panel's height; a squat one (a setpoint's
+    # cube) by its width, where the z label, right of the box, would leave the figure.
+    ax.set_box_aspect(span, zoom=PATH_ZOOM if span[2] >= 1.5 * span[:2].max() else 0.8)
     handles, labels = ax.get_legend_handles_labels()
     ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 1.0),
               ncol=_columns(labels, PANEL_WIDTH),
@@ -711,7 +715,8 @@ class _Template:
             rect = _rect(rows, row, col, *span)
             if name == "path" and kind != "2d":
                 x0, y0, w, h = _rect(rows, row, col, *span, legend=False)
-                ax["path"] = path = fig.add_axes([x0 - 0.03, y0, w + 0.05, h], projection="3d")
+                ax["path"] = path = fig.add_axes([x0 - PATH_SHIFT / FIG_WIDTH, y0,
+                                                  w + 0.05, h], projection="3d")
                 for axis, label in zip((path.xaxis, path.yaxis, path.zaxis), "xyz"):
                     axis.set_major_locator(MaxNLocator(3))
                     axis.set_label_text(f"${label}$ (m)")

@@ -33,6 +33,16 @@ by headless Chromium) get the same commands.
 The meshcat server is a subprocess listening on 127.0.0.1 only; :func:`session`
 guarantees it never outlives this process (normal exit, exceptions, Ctrl-C,
 SIGHUP, SIGQUIT, SIGTERM and, on Linux, SIGKILL), and every wait on it is bounded.
+
+Why one file of about 950 lines (over the project's ~600): it has one concern, the meshcat
+scene of a question's runs, and every part serves that scene: the server section starts
+and stops the one process the scene is sent to (what it runs is ``meshcat_server.py``,
+a file of its own because it is another process); the scene section builds it; the
+snapshots are that scene's HTML rendered by Chromium; the front end picks among viewer,
+HTML and snapshots. They share the scene's vocabulary (frame size, scale, the run
+colours of :mod:`.plotting`, the key). The section rules below (server, scene,
+snapshots, front end) are the seams along which it would split, the server first
+(``tests/test_architecture.py`` would then place the new module in a layer).
 """
 import contextlib
 import ctypes
