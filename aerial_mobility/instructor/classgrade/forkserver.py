@@ -310,16 +310,23 @@ def _end_adopted():
         children = _children()
         if not children:
             return
-        for pid in children:
-            with contextlib.suppress(OSError):
-                os.kill(pid, signal.SIGKILL)
-        for _pid in children:
-            try:
-                os.waitpid(-1, 0)
-            except ChildProcessError:
-                return
-            except InterruptedError:
-                continue
+        _signal_and_reap(children, signal.SIGKILL, len(children))
+
+
+def _signal_and_reap(pids, sig, count=None):
+    """Send ``sig`` to ``pids``, then reap ``count`` children (None: until none is left)."""
+    for pid in pids:
+        with contextlib.suppress(OSError):
+            os.kill(pid, sig)
+    reaped = 0
+    while count is None or reaped < count:
+        try:
+            os.waitpid(-1, 0)
+            reaped += 1
+        except ChildProcessError:
+            return
+        except InterruptedError:
+            continue
 
 
 def _monitor(conn, base_path, client):
@@ -424,16 +431,7 @@ def _end_monitors():
     """End the monitors (each ends its run) and reap every child, the ended ones too: a
     child left unreaped when the server ends would be adopted by a subreaper as a zombie."""
     signal.signal(signal.SIGCHLD, signal.SIG_DFL)
-    for pid in MONITORS:
-        with contextlib.suppress(OSError):
-            os.kill(pid, signal.SIGTERM)
-    while True:
-        try:
-            os.waitpid(-1, 0)
-        except ChildProcessError:
-            return
-        except InterruptedError:
-            continue
+    _signal_and_reap(MONITORS, signal.SIGTERM)
 
 
 def _serve(folder, parent):
