@@ -185,7 +185,10 @@ def test_ctrl_c_during_a_run_ends_with_one_line(tmp_path):
                              "--total-time", "600", "--no-vis", "--no-plot"], cwd=tmp_path,
                             env=dict(os.environ, PYTHONPATH=str(ROOT), MPLBACKEND="Agg"),
                             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True,
+                            # as run in a terminal's foreground: a suite started in the
+                            # background by a script inherits SIGINT ignored (POSIX)
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     # interrupt once the run is under way: 0.8 s of CPU is past the imports (~0.3 s) and
     # well before the end of the 60 001 steps (> 2 s)
     ticks = os.sysconf("SC_CLK_TCK")

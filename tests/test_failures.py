@@ -282,7 +282,10 @@ def test_report_ctrl_c_is_one_line_and_leaves_nothing(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "aerial_mobility.course.report", "--seeds",
                              "1", "--out", str(tmp_path / "out" / "REPORT.md")], cwd=tmp_path,
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            stdin=subprocess.DEVNULL, start_new_session=True)
+                            stdin=subprocess.DEVNULL, start_new_session=True,
+                            # as run in a terminal's foreground: a suite started in the
+                            # background by a script inherits SIGINT ignored (POSIX)
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     err = b""
     try:
         deadline = time.monotonic() + 120
