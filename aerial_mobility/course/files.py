@@ -104,16 +104,16 @@ def check_backend():
     """``ValueError`` if ``MPLBACKEND`` names no matplotlib backend (matplotlib would
     fail with a traceback the moment it is imported)."""
     name = os.environ.pop("MPLBACKEND", None)
+    if name is None:                # nothing to check (and matplotlib stays unimported:
+        return                      # --no-plot never pays for it)
     try:
         import matplotlib.rcsetup
-        if name is not None:
-            matplotlib.rcsetup.validate_backend(name)
+        matplotlib.rcsetup.validate_backend(name)
     except ValueError:
         raise ValueError(f"MPLBACKEND={name!r} is not a matplotlib backend (unset it, or "
                          "use e.g. MPLBACKEND=Agg)") from None
     finally:
-        if name is not None:
-            os.environ["MPLBACKEND"] = name
+        os.environ["MPLBACKEND"] = name
 
 
 def available_memory():

@@ -523,9 +523,10 @@ class ForkServer:
         SIGKILL would leave its children to whoever adopts orphans); SIGKILL after 10 s."""
         with contextlib.suppress(OSError):
             self.proc.send_signal(signal.SIGTERM)
+        import subprocess           # imported late (the server's own start stays light)
         try:
             self.proc.wait(timeout=10)
-        except Exception:           # subprocess.TimeoutExpired (subprocess: imported late)
+        except subprocess.TimeoutExpired:
             pass
         with contextlib.suppress(OSError):
             os.killpg(self.proc.pid, signal.SIGKILL)
