@@ -570,3 +570,33 @@ def test_force_axis_fits_the_forces_and_marks_the_limits_in_range(setpoint_2d):
                for line in ax.get_lines())
     [u1] = [line for line in ax.get_lines() if line.get_label() == "$u_1$"]
     assert u1.get_ydata()[0] == pytest.approx(setpoint_2d.log.u[0, 0])
+
+
+def _pixels(path):
+    import matplotlib.image
+    return matplotlib.image.imread(str(path))
+
+
+@pytest.mark.parametrize("comparer", ["draws", "is killed"])
+def test_the_comparison_worker_saves_the_figure_compare_figure_draws(tmp_path, comparer):
+    """With figure workers, the comparison figure comes from its own worker, laid out
+    before the results came: the same pixels as :func:`plotting.compare_figure` drawn
+    here; a worker that is gone costs nothing but the time (this process draws it)."""
+    import os
+    import signal
+    runs = [ex.q2_2d(sp, total_time=0.5) for sp in ((1.0, 1.0), (1.0, 0.0))]
+    results = [ex.execute(run) for run in runs]
+    with plotting.Drawer(runs, directory=tmp_path / "w", workers=2) as drawer:
+        assert drawer.comparer is not None and drawer.comparer.proc.is_alive()
+        if comparer == "is killed":
+            os.kill(drawer.comparer.proc.pid, signal.SIGKILL)
+            drawer.comparer.proc.join()
+        for result in results:
+            drawer.submit(result)
+        paths = drawer.paths()
+    assert [p.name for p in paths] == [plotting.figure_path(r, tmp_path).name for r in runs] \
+        + ["2d_q2_compare.png"]
+    assert not drawer.comparer.proc.is_alive()
+    here = plotting.plot_compare(results, tmp_path / "here")
+    got, want = _pixels(paths[-1]), _pixels(here)
+    assert got.shape == want.shape and np.array_equal(got, want)
