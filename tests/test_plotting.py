@@ -600,3 +600,13 @@ def test_the_comparison_worker_saves_the_figure_compare_figure_draws(tmp_path, c
     here = plotting.plot_compare(results, tmp_path / "here")
     got, want = _pixels(paths[-1]), _pixels(here)
     assert got.shape == want.shape and np.array_equal(got, want)
+
+
+def test_an_error_in_the_job_ends_the_comparison_worker():
+    """An exception (or Ctrl-C) inside the job: the comparison worker is ended, not waited
+    for, and nothing is left running."""
+    runs = [ex.q2_2d(sp, total_time=0.5) for sp in ((1.0, 1.0), (1.0, 0.0))]
+    with pytest.raises(KeyboardInterrupt):
+        with plotting.Drawer(runs, workers=2) as drawer:
+            raise KeyboardInterrupt
+    assert drawer.comparer.proc.exitcode is not None

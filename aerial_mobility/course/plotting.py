@@ -1006,7 +1006,7 @@ class Drawer:
 
     def __exit__(self, *exc):
         if self.comparer is not None:
-            self.comparer.close()
+            self.comparer.close(abort=exc[0] is not None)
         if self.pool is not None:
             self.pool.shutdown(wait=True, cancel_futures=exc[0] is not None)
         return False
@@ -1050,12 +1050,15 @@ class _Comparer:
             return Path(ok)
         return plot_compare(results, directory, output)
 
-    def close(self):
+    def close(self, abort=False):
+        """End the worker: at once on an error or Ctrl-C (``abort``), else once it has
+        seen the end of its pipe (it is done or waits for Results that will not come)."""
         self.conn.close()
-        self.proc.join(timeout=5)
+        if not abort:
+            self.proc.join(timeout=5)
         if self.proc.is_alive():
             self.proc.terminate()
-            self.proc.join()
+        self.proc.join()
 
 
 def _compare_worker(conn, runs):
