@@ -963,20 +963,15 @@ class Drawer:
                                          and sys.platform.startswith("linux")) else 0
         self.directory, self.show, self.pending, self.pool = directory, show, [], None
         self.output, self.compare, self.results = output, compare and len(runs) > 1, []
-        self.comparer = None
         if workers:
             import concurrent.futures
             import multiprocessing
-            if self.compare:                 # forked first: it lays out the comparison
-                self.comparer = _Comparer(runs)      # while this process prepares
             prepare(runs)
             self.pool = concurrent.futures.ProcessPoolExecutor(
                 workers, multiprocessing.get_context("fork"), initializer=_quiet_worker)
 
     def submit(self, result):
         self.results.append(result)
-        if self.comparer is not None and len(self.results) == len(self.comparer.runs):
-            self.comparer.send(self.results, self.directory, self.output)
         if self.pool is None:
             self.pending.append(result)
         else:
@@ -991,94 +986,23 @@ class Drawer:
             if self.compare:
                 paths.append(plot_compare(self.results, self.directory, self.output))
             return paths
-        # The comparison figure is drawn by its own worker (:class:`_Comparer`), which laid
-        # it out while this process prepared: queued behind the run figures it would add
-        # its whole time to the job's (issue 27, point 6; benchmarks/bench_figures.py).
-        compare = []
-        if self.comparer is not None:
-            compare = [self.comparer.path(self.results, self.directory, self.output)]
-        elif self.compare:
-            compare = [plot_compare(self.results, self.directory, self.output)]
+        # The comparison figure is drawn here, in the main process, while the workers still
+        # draw the last runs' figures: queued behind them it would add its whole time to
+        # the job's (issue 27, point 6; benchmarks/bench_figures.py measures it). Tried: a
+        # worker of its own, forked before prepare() to lay the figure out early: 1.26x
+        # the job's CPU without the figure (here: 1.11x) and no wall time saved (1.08x
+        # against 1.12x, 8 alternating runs: within their spread).
+        compare = ([plot_compare(self.results, self.directory, self.output)]
+                   if self.compare else [])
         return [future.result() for future in self.pending] + compare
 
     def __enter__(self):
         return self
 
     def __exit__(self, *exc):
-        if self.comparer is not None:
-            self.comparer.close(abort=exc[0] is not None)
         if self.pool is not None:
             self.pool.shutdown(wait=True, cancel_futures=exc[0] is not None)
         return False
-
-
-class _Comparer:
-    """The worker of a question's comparison figure: forked before the run figures' workers,
-    it lays the figure out from the Runs and draws it once (fonts, ticks and text laid out)
-    while the main process prepares and simulates; sent the Results, it draws them into that
-    figure and saves it. The figure is the one :func:`compare_figure` makes (same code).
-    If it fails or is gone, the main process draws the figure itself."""
-
-    def __init__(self, runs):
-        import multiprocessing
-        self.runs = list(runs)
-        context = multiprocessing.get_context("fork")
-        self.conn, child = context.Pipe()
-        self.proc = context.Process(target=_compare_worker, args=(child, self.runs),
-                                    daemon=True)
-        self.proc.start()
-        child.close()
-        self.sent = False
-
-    def send(self, results, directory, output):
-        """Hand over the Results (once): the worker draws and saves now."""
-        if not self.sent:
-            self.sent = True
-            try:
-                self.conn.send((list(results), directory, output))
-            except OSError:                          # the worker is gone: path() draws
-                pass
-
-    def path(self, results, directory, output):
-        """The figure's path (its first format), when the worker has saved it."""
-        self.send(results, directory, output)
-        try:
-            ok = self.conn.recv()
-        except (EOFError, OSError):
-            ok = None
-        if isinstance(ok, str):
-            return Path(ok)
-        return plot_compare(results, directory, output)
-
-    def close(self, abort=False):
-        """End the worker: at once on an error or Ctrl-C (``abort``), else once it has
-        seen the end of its pipe (it is done or waits for Results that will not come)."""
-        self.conn.close()
-        if not abort:
-            self.proc.join(timeout=5)
-        if self.proc.is_alive():
-            self.proc.terminate()
-        self.proc.join()
-
-
-def _compare_worker(conn, runs):
-    """The body of a :class:`_Comparer`: lay out, draw once, wait for the Results, save;
-    answers the path (a str), or None if drawing failed (the main process draws then)."""
-    _quiet_worker()
-    try:
-        layout = _CompareLayout(runs)
-        layout.fig.canvas.draw()
-        results, directory, output = conn.recv()
-        answer = str(save(layout.fill(results), compare_path(results, directory),
-                          close=True, output=output))
-    except EOFError:                                 # the job ended before its results
-        return
-    except Exception:
-        answer = None
-    try:
-        conn.send(answer)
-    except OSError:
-        pass
 
 
 # ------------------------------------------------------------ comparisons

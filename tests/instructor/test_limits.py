@@ -52,42 +52,49 @@ class Child:
 
 
 # Three children of 100 MiB each, one after the other: each reports on its own pipe once
-# it holds its memory (or dies, or gets MemoryError); the parent then says who is alive.
+# it holds its memory (or dies, or gets MemoryError). Then the parent asks each one in turn
+# to read its memory back and answer: a child the bound killed never answers (its pipe
+# ends when it has exited), however late its exit comes. (Looking at the children at once,
+# with waitpid(WNOHANG), counted a victim still on its way out as alive: the kernel frees
+# a killed process's memory, and so lets the third child go on, before that process ends;
+# on a busy machine that gap was long enough, 2 runs of 9 with three suites at once.)
 HOLDERS = """
-import json, os, time
+import json, os
 status = []
 kids = []
 for i in range(3):
-    r, w = os.pipe()
+    r, w = os.pipe()                       # child -> parent: h, m, then its answer
+    ask_r, ask_w = os.pipe()               # parent -> child: the question
     pid = os.fork()
     if pid == 0:
         os.close(r)
+        os.close(ask_w)
         try:
             block = b"\\1" * (100 << 20)          # written, so resident
             os.write(w, b"h")
         except MemoryError:
             os.write(w, b"m")
             os._exit(3)
-        time.sleep(600)
+        os.read(ask_r, 1)                  # the question (or the parent gone: EOF)
+        os.write(w, b"a" if sum(block[::4096]) == len(block) // 4096 else b"?")
         os._exit(0)
     os.close(w)
+    os.close(ask_r)
     said = os.read(r, 1)
-    os.close(r)
-    kids.append(pid)
+    kids.append((pid, r, ask_w))
     status.append(said.decode() or "died")
 alive, killed = 0, 0
-for pid in kids:
-    done, code = os.waitpid(pid, os.WNOHANG)
-    if done == 0:
+for pid, r, ask_w in kids:
+    try:
+        os.write(ask_w, b"?")
+    except BrokenPipeError:                # it has exited already
+        pass
+    if os.read(r, 1) == b"a":              # blocks until it answers or has exited
         alive += 1
-    elif os.WIFSIGNALED(code) and os.WTERMSIG(code) == 9:
+    _, code = os.waitpid(pid, 0)
+    if os.WIFSIGNALED(code) and os.WTERMSIG(code) == 9:
         killed += 1
 print(json.dumps({"status": status, "alive": alive, "killed": killed}), flush=True)
-for pid in kids:
-    try:
-        os.kill(pid, 9)
-    except ProcessLookupError:
-        pass
 """
 
 
