@@ -1020,13 +1020,14 @@ TITLE_LINE = 0.16            # in per title line
 KEY_ROW = 0.16               # in per row of the run key
 
 
-def _compare_places(runs):
-    if runs[0].vehicle == "2d":
+def _compare_places(results):
+    vehicle = results[0].run.vehicle
+    if vehicle == "2d":
         places = {"x": (0, 0), "y": (0, 1), "path": (1, 0), "error": (1, 1)}
     else:
         places = {"x": (0, 0), "y": (0, 1), "z": (1, 0), "error": (1, 1),
                   "top": (2, 0), "side": (2, 1)}
-        if any(shows_disturbance(run) for run in runs):
+        if any(shows_disturbance(r.run) for r in results):
             places.update({"dx": (3, 0), "dy": (3, 1), "dz": (4, 0), "d_error": (4, 1)})
     return places
 
@@ -1035,123 +1036,107 @@ _WORDS = (("theta0", "θ₀"), ("2 pi", "2π"), ("pi/3", "π/3"), ("omega_d", "�
           ("tau_d", "τ_d"), ("sqrt(2)", "√2"), ("yaw_d", "ψ_d"))
 
 
-def compare_title(runs):
+def compare_title(results):
     from .experiments import QUESTIONS
-    run = runs[0]
+    run = results[0].run
     text = QUESTIONS[run.vehicle][run.question][0].split(" ", 1)[1]
     for word, symbol in _WORDS:
         text = text.replace(word, symbol)
     import textwrap
-    head = f"Part {PART[run.vehicle]}-{run.question}, the {len(runs)} runs compared: "
+    head = f"Part {PART[run.vehicle]}-{run.question}, the {len(results)} runs compared: "
     return "\n".join(textwrap.wrap(head + text, TITLE_CHARACTERS))
-
-
-_NOTES = {"error": "tracking error", "d_error": r"estimate error $|\hat d - d|$",
-          "top": "path, seen from above", "side": "path, seen from the side", "path": "path"}
-
-
-class _CompareLayout:
-    """The comparison figure of a question's runs before their data: panels, labels, notes,
-    the run key and the title, all known from the Runs alone (so that a compare worker
-    can lay it out and draw it once while the runs still simulate); :meth:`fill` draws
-    the Results into it."""
-
-    def __init__(self, runs):
-        from matplotlib.lines import Line2D
-        _apply_fonts()
-        self.runs = list(runs)
-        places = _compare_places(self.runs)
-        rows = 1 + max(r for r, _ in places.values())
-        labels = [run_label(run) for run in self.runs]
-        key_labels = labels + ["desired (dashed)"]
-        key_rows = legend_rows(key_labels, FIG_WIDTH - 0.3)
-        heading = compare_title(self.runs)
-        title_band = 0.1 + TITLE_LINE * (heading.count("\n") + 1)
-        top = title_band + key_rows * KEY_ROW - 0.12     # the first row's legend band is free
-        height = top + rows * ROW + BOTTOM
-        self.fig = fig = _new_figure(FIG_WIDTH, height)
-        fig.set_dpi(DPI)
-        self.axes = axes = {}
-        for name, (row, col) in places.items():
-            rect = _rect(rows, row, col, top=top)
-            if name in ("path", "top", "side"):
-                xlabel, ylabel = {"path": ("x", "y"), "top": ("x", "y"),
-                                  "side": ("x", "z")}[name]
-                ax = fig.add_axes(rect, xlabel=LABELS[xlabel], ylabel=LABELS[ylabel])
-                _fixed_labels(ax, rect, fig)
-                ax.grid(True, alpha=0.3)
-                ax.set_aspect("equal", adjustable="datalim")
-            else:
-                ylabel = {"error": LABELS["error"], "d_error": r"$|\hat d - d|$ (m/s²)"}.get(
-                    name, LABELS.get(name) or r"$\hat d_%s$, $d_%s$ (m/s²)" % (name[1], name[1]))
-                ax = time_axes(fig, rect, ylabel)
-            axes[name] = ax
-            if name in _NOTES:
-                note = _NOTES[name]
-            elif name.startswith("d"):
-                note = r"estimate $\hat d_%s$ (0.1 s mean), true $d_%s$ dashed" % (name[1],
-                                                                                  name[1])
-            else:
-                note = f"position ${name}$"
-            ax.text(0.0, 1.02, note, transform=ax.transAxes, fontsize=FONT["legend"],
-                    va="bottom", ha="left")
-        # the key: one line per run in its colour (as its lines are drawn), then the desired
-        handles = [Line2D([], [], color=run_color(k), linewidth=1.0)
-                   for k in range(len(labels))] + [Line2D([], [], **DESIRED)]
-        fig.legend(handles, key_labels, loc="upper left",
-                   ncol=_columns(key_labels, FIG_WIDTH - 0.3), frameon=False,
-                   bbox_to_anchor=(LEFT / FIG_WIDTH - 0.05, 1 - title_band / height),
-                   fontsize=LEGEND_FONT, handlelength=1.8, columnspacing=1.0,
-                   handletextpad=0.6, labelspacing=0.25, borderaxespad=0.0, borderpad=0.0)
-        fig.suptitle(heading, y=1 - 0.05 / height, va="top", fontsize=FONT["title"],
-                     fontweight="bold")
-
-    def fill(self, results):
-        """Draw ``results`` (the Results of these runs, in order) into the figure; return it."""
-        axes = self.axes
-        names = ("x", "y") if self.runs[0].vehicle == "2d" else ("x", "y", "z")
-        same_reference = all(r.log.ref.p.shape == results[0].log.ref.p.shape
-                             and np.array_equal(r.log.ref.p, results[0].log.ref.p)
-                             for r in results)
-        for k, result in enumerate(results):
-            log, color = result.log, run_color(k)
-            desired = dict(DESIRED, color="black" if same_reference else color,
-                           linewidth=0.9 if same_reference else 0.8)
-            draw_desired = not same_reference or k == 0
-            for i, name in enumerate(names):
-                axes[name].plot(log.t, log.p[:, i], color=color, linewidth=1.0)
-                if draw_desired:
-                    axes[name].plot(log.t, log.ref.p[:, i], **desired)
-            axes["error"].plot(log.t, np.linalg.norm(log.p - log.ref.p, axis=1), color=color,
-                               linewidth=1.0)
-            for name, (a, b) in (("path", (0, 1)), ("top", (0, 1)), ("side", (0, 2))):
-                if name in axes:
-                    axes[name].plot(log.p[:, a], log.p[:, b], color=color, linewidth=1.0)
-                    if draw_desired:
-                        if np.ptp(log.ref.p, axis=0).max() == 0:
-                            axes[name].plot(log.ref.p[0, a], log.ref.p[0, b], "x",
-                                            color="black", markersize=6, mew=1.3)
-                        else:
-                            axes[name].plot(log.ref.p[:, a], log.ref.p[:, b], **desired)
-            if "dx" in axes and log.d_hat is not None:
-                d = np.zeros((len(log.t), 3)) if log.d is None else log.d
-                window = _window(log.t)
-                for i, name in enumerate("xyz"):
-                    axes[f"d{name}"].plot(log.t, moving_mean(log.d_hat[:, i], window),
-                                          color=color, linewidth=1.0)
-                    axes[f"d{name}"].plot(log.t, d[:, i], zorder=3,
-                                          **dict(DESIRED, linewidth=1.0))
-                axes["d_error"].plot(log.t, moving_mean(np.linalg.norm(log.d_hat - d, axis=1),
-                                                           window), color=color, linewidth=1.0)
-        for ax in axes.values():
-            ax.relim()
-            ax.autoscale_view()
-        return self.fig
 
 
 def compare_figure(results):
     """The comparison figure of one question's Results (not saved)."""
-    return _CompareLayout([r.run for r in results]).fill(results)
+    _apply_fonts()
+    places = _compare_places(results)
+    rows = 1 + max(r for r, _ in places.values())
+    labels = [run_label(r.run) for r in results]
+    key_labels = labels + ["desired (dashed)"]
+    key_rows = legend_rows(key_labels, FIG_WIDTH - 0.3)
+    heading = compare_title(results)
+    title_band = 0.1 + TITLE_LINE * (heading.count("\n") + 1)
+    top = title_band + key_rows * KEY_ROW - 0.12     # the first row's legend band is free
+    height = top + rows * ROW + BOTTOM
+    fig = _new_figure(FIG_WIDTH, height)
+    fig.set_dpi(DPI)
+    axes = {}
+    for name, (row, col) in places.items():
+        rect = _rect(rows, row, col, top=top)
+        if name in ("path", "top", "side"):
+            xlabel, ylabel = {"path": ("x", "y"), "top": ("x", "y"), "side": ("x", "z")}[name]
+            ax = fig.add_axes(rect, xlabel=LABELS[xlabel], ylabel=LABELS[ylabel])
+            _fixed_labels(ax, rect, fig)
+            ax.grid(True, alpha=0.3)
+            ax.set_aspect("equal", adjustable="datalim")
+        else:
+            ylabel = {"error": LABELS["error"], "d_error": r"$|\hat d - d|$ (m/s²)"}.get(
+                name, LABELS.get(name) or r"$\hat d_%s$, $d_%s$ (m/s²)" % (name[1], name[1]))
+            ax = time_axes(fig, rect, ylabel)
+        axes[name] = ax
+    names = ("x", "y") if results[0].run.vehicle == "2d" else ("x", "y", "z")
+    same_reference = all(r.log.ref.p.shape == results[0].log.ref.p.shape
+                         and np.array_equal(r.log.ref.p, results[0].log.ref.p) for r in results)
+    handles = []
+    for k, (result, label) in enumerate(zip(results, labels)):
+        log, color = result.log, run_color(k)
+        desired = dict(DESIRED, color="black" if same_reference else color,
+                       linewidth=0.9 if same_reference else 0.8)
+        draw_desired = not same_reference or k == 0
+        [line] = axes[names[0]].plot(log.t, log.p[:, 0], color=color, linewidth=1.0, label=label)
+        handles.append(line)
+        for i, name in enumerate(names):
+            if i:
+                axes[name].plot(log.t, log.p[:, i], color=color, linewidth=1.0)
+            if draw_desired:
+                axes[name].plot(log.t, log.ref.p[:, i], **desired)
+        axes["error"].plot(log.t, np.linalg.norm(log.p - log.ref.p, axis=1), color=color,
+                           linewidth=1.0)
+        for name, (a, b) in (("path", (0, 1)), ("top", (0, 1)), ("side", (0, 2))):
+            if name in axes:
+                axes[name].plot(log.p[:, a], log.p[:, b], color=color, linewidth=1.0)
+                if draw_desired:
+                    if np.ptp(log.ref.p, axis=0).max() == 0:
+                        axes[name].plot(log.ref.p[0, a], log.ref.p[0, b], "x", color="black",
+                                        markersize=6, mew=1.3)
+                    else:
+                        axes[name].plot(log.ref.p[:, a], log.ref.p[:, b], **desired)
+        if "dx" in axes and log.d_hat is not None:
+            d = np.zeros((len(log.t), 3)) if log.d is None else log.d
+            window = _window(log.t)
+            for i, name in enumerate("xyz"):
+                axes[f"d{name}"].plot(log.t, moving_mean(log.d_hat[:, i], window),
+                                      color=color, linewidth=1.0)
+                axes[f"d{name}"].plot(log.t, d[:, i], zorder=3, **dict(DESIRED, linewidth=1.0))
+            axes["d_error"].plot(log.t, moving_mean(np.linalg.norm(log.d_hat - d, axis=1),
+                                                       window), color=color, linewidth=1.0)
+    from matplotlib.lines import Line2D
+    handles.append(Line2D([], [], **DESIRED))
+    ncol = _columns(key_labels, FIG_WIDTH - 0.3)
+    fig.legend(handles, key_labels, loc="upper left", ncol=ncol, frameon=False,
+               bbox_to_anchor=(LEFT / FIG_WIDTH - 0.05, 1 - title_band / height),
+               fontsize=LEGEND_FONT, handlelength=1.8, columnspacing=1.0,
+               handletextpad=0.6, labelspacing=0.25, borderaxespad=0.0, borderpad=0.0)
+    for name, ax in axes.items():
+        notes = {"error": "tracking error", "d_error": r"estimate error $|\hat d - d|$",
+                 "top": "path, seen from above", "side": "path, seen from the side",
+                 "path": "path"}
+        if name in notes:
+            ax.text(0.0, 1.02, notes[name], transform=ax.transAxes, fontsize=FONT["legend"],
+                    va="bottom", ha="left")
+        elif name.startswith("d"):
+            ax.text(0.0, 1.02, r"estimate $\hat d_%s$ (0.1 s mean), true $d_%s$ dashed"
+                    % (name[1], name[1]), transform=ax.transAxes, fontsize=FONT["legend"],
+                    va="bottom", ha="left")
+        else:
+            ax.text(0.0, 1.02, f"position ${name}$", transform=ax.transAxes,
+                    fontsize=FONT["legend"], va="bottom", ha="left")
+        ax.relim()
+        ax.autoscale_view()
+    fig.suptitle(heading, y=1 - 0.05 / height, va="top", fontsize=FONT["title"],
+                 fontweight="bold")
+    return fig
 
 
 def compare_path(results, directory=FIGURE_DIR):
