@@ -77,11 +77,14 @@ def run_sequence(seq, what=""):
         index = getattr(exc, "batch_index", None)
         if index is None:
             raise
-        op = seq.ops[index]
+        op, step = seq.ops[index], getattr(exc, "batch_step", None)
+        if op[0] == "steps":                  # the program entry of that step
+            op = op[2][exc.batch_part] if step is not None else ("steps", "its results")
         owner = type(seq.obj).__name__
         action = {"call": f"{owner}.{op[1]}", "set": f"setting {owner}.{op[1]}",
-                  "get": f"reading {owner}.{op[1]}"}[op[0]]
-        label = seq.label_of(index)
+                  "get": f"reading {owner}.{op[1]}", "steps": f"sending {owner}'s results"
+                  }[op[0]]
+        label = seq.label_of(index, step)
         at = f" at {label}" if label is not None else ""
         fail(f"{action} raised {type(exc).__name__}: {exc}{at}{what}.")
 
@@ -101,6 +104,9 @@ def check_call(function, inputs, quantities, rtol=RTOL, atol=ATOL, where=""):
 def check_sequence(function, label, steps, rtol=LOOP_RTOL, atol=LOOP_ATOL):
     """Teacher forcing or replay along a tabulated run: ``steps`` yields, per step k,
     ``(t, inputs, [(name, got, expected), ...])``; fails at the first step that departs."""
+    steps = [(t, inputs, list(quantities)) for t, inputs, quantities in steps]
+    if _all_agree([quantities for _, _, quantities in steps], rtol, atol):
+        return len(steps)
     n = 0
     for k, (t, inputs, quantities) in enumerate(steps):
         n = k + 1
@@ -111,6 +117,23 @@ def check_sequence(function, label, steps, rtol=LOOP_RTOL, atol=LOOP_ATOL):
                      f"(t = {t:.2f} s) with {describe(**inputs)}: {name} is {fmt(got)}, "
                      f"expected {fmt(want)} ({why}).")
     return n
+
+
+def _all_agree(steps, rtol, atol):
+    """Does every ``(name, got, want)`` of every step agree, as ``differs`` would find one
+    by one? (All steps at once; False also when they cannot be stacked: then one by one.)"""
+    if not steps or any(len(q) != len(steps[0]) for q in steps):
+        return False
+    for j in range(len(steps[0])):
+        try:
+            got = np.asarray([q[j][1] for q in steps], dtype=float)
+            want = np.asarray([q[j][2] for q in steps], dtype=float)
+        except (TypeError, ValueError):
+            return False
+        if got.shape != want.shape or not np.all(np.isfinite(got)) or \
+                not np.allclose(got, want, rtol=rtol, atol=atol):
+            return False
+    return True
 
 
 def noise_statistics(residuals, state_of, names, scales, p_fail=1e-6):

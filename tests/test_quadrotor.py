@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from aerial_mobility import Quadrotor
 from feedback import (check_call, check_sequence, describe, fail, noise_statistics,
                       run_sequence, table)
-from sequence import Sequence
+from sequence import Sequence, value
 
 ZERO = np.zeros(3)
 GAIN_NAMES = ("K_P", "K_D", "K_Ptau", "K_Dtau")
@@ -77,7 +77,7 @@ def record_state(seq, names=STATE):
 
 
 def values(results, refs):
-    return {name: results[ref.index] for name, ref in refs.items()}
+    return {name: value(results, ref) for name, ref in refs.items()}
 
 
 def gain_ops(seq, gains):
@@ -131,32 +131,35 @@ def test_b1_noise_enters_the_velocities_with_the_assignments_statistics():
     per_state, states = 150, 8
     seq, refs = Sequence(Quadrotor(seed=2025)), []
     seq.put(sigma_t=0.4, sigma_r=0.15)
+    loop = seq.steps()                     # the steps below: one op, as columns
     for i in range(states):
         for n in range(per_state):
-            seq.mark(f"noisy step {n} from tabulated state {i}")
-            put_ops(seq, data["step_x"][i])
-            seq.set("d", data["step_d"][i].copy())
-            seq.call("dynamics", data["step_u"][i].copy())
-            refs.append(record_state(seq))
+            loop.step(f"noisy step {n} from tabulated state {i}")
+            put_ops(loop, data["step_x"][i])
+            loop.set("d", data["step_d"][i].copy())
+            loop.call("dynamics", data["step_u"][i].copy())
+            refs.append(record_state(loop))
     replays = {}
     for seed in (2025, 2026):
         seq.call("reset", seed=seed)
         seq.put(sigma_t=0.4, sigma_r=0.15)
         replays[seed] = []
+        loop = seq.steps()
         for n in range(5):
-            seq.mark(f"step {n} from tabulated state 0 after reset(seed={seed})")
-            put_ops(seq, data["step_x"][0])
-            seq.set("d", data["step_d"][0].copy())
-            seq.call("dynamics", data["step_u"][0].copy())
-            replays[seed].append(record_state(seq, ("v", "omega")))
+            loop.step(f"step {n} from tabulated state 0 after reset(seed={seed})")
+            put_ops(loop, data["step_x"][0])
+            loop.set("d", data["step_d"][0].copy())
+            loop.call("dynamics", data["step_u"][0].copy())
+            replays[seed].append(record_state(loop, ("v", "omega")))
     twin_seq, twin_refs = Sequence(Quadrotor(seed=2025)), []
     twin_seq.put(sigma_t=0.4, sigma_r=0.15)
+    loop = twin_seq.steps()
     for n in range(5):
-        twin_seq.mark(f"step {n} from tabulated state 0 of a second Quadrotor(seed=2025)")
-        put_ops(twin_seq, data["step_x"][0])
-        twin_seq.set("d", data["step_d"][0].copy())
-        twin_seq.call("dynamics", data["step_u"][0].copy())
-        twin_refs.append(record_state(twin_seq, ("v", "omega")))
+        loop.step(f"step {n} from tabulated state 0 of a second Quadrotor(seed=2025)")
+        put_ops(loop, data["step_x"][0])
+        loop.set("d", data["step_d"][0].copy())
+        loop.call("dynamics", data["step_u"][0].copy())
+        twin_refs.append(record_state(loop, ("v", "omega")))
     results, twin_results = run_sequence(seq), run_sequence(twin_seq)
 
     residuals, origin, first = [], [], []
@@ -213,11 +216,12 @@ def test_b1_replays_the_inputs_of_a_reference_run():
     for run_index in range(len(lengths)):
         seq.call("reset")
         offset = int(lengths[:run_index].sum())
+        loop = seq.steps()
         for k in range(int(lengths[run_index])):
-            seq.mark(f"step {k} (t = {k * 0.01:.2f} s) of run {run_index + 1}")
-            seq.set("d", data["replay_d"][offset + k].copy())
-            seq.call("dynamics", data["replay_u"][offset + k].copy())
-            refs.append(record_state(seq))
+            loop.step(f"step {k} (t = {k * 0.01:.2f} s) of run {run_index + 1}")
+            loop.set("d", data["replay_d"][offset + k].copy())
+            loop.call("dynamics", data["replay_u"][offset + k].copy())
+            refs.append(record_state(loop))
     results = run_sequence(seq)
     for run_index in range(len(lengths)):
         offset = int(lengths[:run_index].sum())
@@ -242,10 +246,11 @@ def test_random_rotor_inputs_keep_the_quaternion_unit_and_u_clipped(inputs, seed
     """Noise on, any rotor forces: q stays a unit quaternion, R = R(q) a rotation, u the
     input clipped to [umin, umax]."""
     seq, refs = Sequence(Quadrotor(seed=seed)), []
+    loop = seq.steps()
     for k, u in enumerate(inputs):
-        seq.mark(f"step {k}")
-        seq.call("dynamics", np.array(u))
-        refs.append(record_state(seq, ("q", "R", "u")))
+        loop.step(f"step {k}")
+        loop.call("dynamics", np.array(u))
+        refs.append(record_state(loop, ("q", "R", "u")))
     results = run_sequence(seq, f" (seed {seed}, noise on, random rotor forces)")
     umax = 0.012 * 9.81
     for k, (u, ref) in enumerate(zip(inputs, refs)):
@@ -305,16 +310,17 @@ def test_b2_cascaded_control_along_a_reference_closed_loop(run_name):
     data = table("B-2")
     xs, ds, us = (data[f"loop_{run_name}_{key}"] for key in ("x", "demands", "u"))
     seq, refs = Sequence(Quadrotor()), []
+    loop = seq.steps()
     for k, (x, d) in enumerate(zip(xs, ds)):
-        seq.mark(f"step {k} (t = {k * 0.01:.2f} s) of the {run_name} run")
-        put_ops(seq, x)
-        refs.append(command_op(seq, d))
+        loop.step(f"step {k} (t = {k * 0.01:.2f} s) of the {run_name} run")
+        put_ops(loop, x)
+        refs.append(command_op(loop, d))
     results = run_sequence(seq)
 
     def steps():
         for k, (x, d, want) in enumerate(zip(xs, ds, us)):
             yield (k * 0.01, dict(**state(x), **demands(d)),
-                   control_quantities(results[refs[k].index], want))
+                   control_quantities(value(results, refs[k]), want))
     check_sequence("Quadrotor.cascaded_control", f"{run_name} run (K_P 6, K_D 4, K_Ptau 150, "
                    "K_Dtau 25)", steps(), rtol=1e-7, atol=1e-10)
 
@@ -383,20 +389,21 @@ def estimator_run(data, method):
             K_I, A_s, lpf_alpha, dt = (float(v) for v in settings[run_index])
             seq.call("reset")
             seq.put(K_I=K_I, dt=dt, A_s=A_s, lpf_alpha=lpf_alpha)
+            loop = seq.steps()                 # the run's steps: one op
             k_run = 0
         dt = float(settings[run_index][3])
         t = dt * k_run
-        seq.mark(f"step {k_run} (t = {t:.3f} s) of run {run_index + 1} "
-                 f"({settings_text(settings[run_index])})")
-        put_ops(seq, x_all[k])
-        seq.put(u=data[f"{method}_last_u"][k].copy(), t=t, step=k_run)
+        loop.step(f"step {k_run} (t = {t:.3f} s) of run {run_index + 1} "
+                  f"({settings_text(settings[run_index])})")
+        put_ops(loop, x_all[k])
+        loop.put(u=data[f"{method}_last_u"][k].copy(), t=t, step=k_run)
         if method == "integral":
-            seq.call("_integral_update", data[f"{method}_p_d"][k].copy())
+            loop.call("_integral_update", data[f"{method}_p_d"][k].copy())
         else:
-            seq.call("_l1_update")
-        refs.append(seq.get("d_hat"))
+            loop.call("_l1_update")
+        refs.append(loop.get("d_hat"))
         if method == "l1":
-            seq.call("_l1_predict", data[f"{method}_u"][k].copy())
+            loop.call("_l1_predict", data[f"{method}_u"][k].copy())
         times.append(t)
         runs.append(run_index)
         k_run += 1
@@ -410,7 +417,7 @@ def estimator_run(data, method):
             else:
                 inputs["then _l1_predict(u)"] = data[f"{method}_u"][k]
             inputs["run"] = f"{runs[k] + 1} ({settings_text(settings[runs[k]])})"
-            yield (times[k], inputs, [("d_hat", results[refs[k].index], data[f"{method}_d_hat"][k])])
+            yield (times[k], inputs, [("d_hat", value(results, refs[k]), data[f"{method}_d_hat"][k])])
     return steps()
 
 
@@ -468,11 +475,12 @@ def test_b3_l1_estimate_of_a_constant_disturbance():
     d = np.array([0.3, -0.2, 0.5])
     hover = np.full(4, 0.027 * 9.81 / 4)
     v = np.zeros(3)
+    loop = seq.steps()
     for k in range(300):
-        seq.mark(f"step {k} (t = {0.01 * k:.2f} s)")
-        seq.set("v", v.copy())
-        seq.call("_l1_update")
-        seq.call("_l1_predict", hover)
+        loop.step(f"step {k} (t = {0.01 * k:.2f} s)")
+        loop.set("v", v.copy())
+        loop.call("_l1_update")
+        loop.call("_l1_predict", hover)
         v = v + 0.01 * d                             # what the hover thrust and d do
     d_hat = seq.get("d_hat")
     got = np.asarray(run_sequence(seq, " (hover thrust, constant disturbance)")[d_hat.index], dtype=float)

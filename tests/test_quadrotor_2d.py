@@ -14,7 +14,7 @@ from aerial_mobility import Quadrotor_2D
 from aerial_mobility.quadrotor_2d import lqr_hover_model
 from feedback import (check_call, check_sequence, describe, fail, noise_statistics,
                       run_sequence, table)
-from sequence import Sequence
+from sequence import Sequence, value
 
 GAIN_NAMES = ("K_P", "K_D", "K_Ptau", "K_Dtau")
 STATE = ("u", "p", "v", "theta", "omega")
@@ -60,7 +60,7 @@ def record_state(seq, names=STATE):
 
 
 def values(results, refs):
-    return {name: results[ref.index] for name, ref in refs.items()}
+    return {name: value(results, ref) for name, ref in refs.items()}
 
 
 def gain_ops(seq, gains):
@@ -104,30 +104,33 @@ def test_a1_noise_enters_the_velocities_with_the_assignments_statistics():
     robot = Quadrotor_2D(seed=2024)
     seq, refs = Sequence(robot), []
     seq.put(sigma_t=0.4, sigma_r=0.15)
+    loop = seq.steps()                       # the steps below: one op, as columns
     for i in range(states):
         for n in range(per_state):
-            seq.mark(f"noisy step {n} from tabulated state {i}")
-            put_ops(seq, data["step_x"][i])
-            seq.call("dynamics", data["step_u"][i].copy())
-            refs.append(record_state(seq))
+            loop.step(f"noisy step {n} from tabulated state {i}")
+            put_ops(loop, data["step_x"][i])
+            loop.call("dynamics", data["step_u"][i].copy())
+            refs.append(record_state(loop))
     replays = {}
     for seed in (2024, 2025):                # reset(seed): the same stream again, or another
         seq.call("reset", seed=seed)
         seq.put(sigma_t=0.4, sigma_r=0.15)
         replays[seed] = []
+        loop = seq.steps()
         for n in range(5):
-            seq.mark(f"step {n} from hover after reset(seed={seed})")
-            put_ops(seq, data["step_x"][0])
-            seq.call("dynamics", data["step_u"][0].copy())
-            replays[seed].append(record_state(seq, ("v", "omega")))
+            loop.step(f"step {n} from hover after reset(seed={seed})")
+            put_ops(loop, data["step_x"][0])
+            loop.call("dynamics", data["step_u"][0].copy())
+            replays[seed].append(record_state(loop, ("v", "omega")))
     twin = Quadrotor_2D(seed=2024)
     twin_seq, twin_refs = Sequence(twin), []
     twin_seq.put(sigma_t=0.4, sigma_r=0.15)
+    loop = twin_seq.steps()
     for n in range(5):
-        twin_seq.mark(f"step {n} from hover of a second Quadrotor_2D(seed=2024)")
-        put_ops(twin_seq, data["step_x"][0])
-        twin_seq.call("dynamics", data["step_u"][0].copy())
-        twin_refs.append(record_state(twin_seq, ("v", "omega")))
+        loop.step(f"step {n} from hover of a second Quadrotor_2D(seed=2024)")
+        put_ops(loop, data["step_x"][0])
+        loop.call("dynamics", data["step_u"][0].copy())
+        twin_refs.append(record_state(loop, ("v", "omega")))
     results, twin_results = run_sequence(seq), run_sequence(twin_seq)
 
     residuals, origin, first = [], [], []
@@ -187,10 +190,11 @@ def test_a1_replays_the_inputs_of_a_reference_run():
         seq.call("reset")
         put_ops(seq, start)
         offset = int(lengths[:run_index].sum())
+        loop = seq.steps()
         for k in range(int(lengths[run_index])):
-            seq.mark(f"step {k} (t = {k * 0.01:.2f} s) of run {run_index + 1}")
-            seq.call("dynamics", data["replay_u"][offset + k].copy())
-            refs.append(record_state(seq))
+            loop.step(f"step {k} (t = {k * 0.01:.2f} s) of run {run_index + 1}")
+            loop.call("dynamics", data["replay_u"][offset + k].copy())
+            refs.append(record_state(loop))
     results = run_sequence(seq)
     for run_index, start in enumerate(data["replay_starts"]):
         offset = int(lengths[:run_index].sum())
@@ -209,9 +213,14 @@ def demands(d):
     return dict(p_d=d[0:2], v_d=d[2:4], a_d=d[4:6], omega_d=d[6], tau_d=d[7])
 
 
+def by_default(d):
+    """Does the demand row d leave omega_d and tau_d at their defaults (0)?"""
+    return d[6] == 0 and d[7] == 0
+
+
 def command_op(seq, d):
     """Record the call of cascaded_control for the demand row d; a Ref to its u."""
-    if d[6] == 0 and d[7] == 0:               # the defaults omega_d = tau_d = 0
+    if by_default(d):                          # the defaults omega_d = tau_d = 0
         return seq.call("cascaded_control", d[0:2].copy(), d[2:4].copy(), d[4:6].copy())
     return seq.call("cascaded_control", d[0:2].copy(), d[2:4].copy(), d[4:6].copy(),
                     float(d[6]), float(d[7]))
@@ -248,15 +257,18 @@ def test_a2_cascaded_control_along_a_reference_closed_loop(run_name):
     xs, ds, us = (data[f"loop_{run_name}_{key}"] for key in ("x", "demands", "u"))
     seq, refs = Sequence(Quadrotor_2D()), []
     gain_ops(seq, gains)
+    loop = None
     for k, (x, d) in enumerate(zip(xs, ds)):
-        seq.mark(f"step {k} (t = {k * 0.01:.2f} s) of the {run_name} run")
-        put_ops(seq, x)
-        refs.append(command_op(seq, d))
+        if loop is None or by_default(d) != by_default(ds[k - 1]):
+            loop = seq.steps()                 # a steps op per stretch of like calls
+        loop.step(f"step {k} (t = {k * 0.01:.2f} s) of the {run_name} run")
+        put_ops(loop, x)
+        refs.append(command_op(loop, d))
     results = run_sequence(seq)
 
     def steps():
         for k, (x, d, want) in enumerate(zip(xs, ds, us)):
-            yield (k * 0.01, dict(**state(x), **demands(d)), [("u", results[refs[k].index], want)])
+            yield (k * 0.01, dict(**state(x), **demands(d)), [("u", value(results, refs[k]), want)])
     check_sequence("Quadrotor_2D.cascaded_control",
                    f"{run_name} run ({describe(**dict(zip(GAIN_NAMES, gains)))})", steps(),
                    rtol=1e-7, atol=1e-10)
@@ -341,16 +353,17 @@ def test_a3_linear_control_along_a_reference_closed_loop():
     data = table("A-3")
     seq, refs = Sequence(Quadrotor_2D()), []
     seq.call("set_lqr_weights", np.diag(data["loop_Q"]), np.diag(data["loop_R"]))
+    loop = seq.steps()
     for k, (x, p_d) in enumerate(zip(data["loop_x"], data["loop_p_d"])):
-        seq.mark(f"step {k % 200} (t = {(k % 200) * 0.01:.2f} s) of LQR run {k // 200 + 1}")
-        put_ops(seq, x)
-        refs.append(seq.call("linear_control", p_d.copy()))
+        loop.step(f"step {k % 200} (t = {(k % 200) * 0.01:.2f} s) of LQR run {k // 200 + 1}")
+        put_ops(loop, x)
+        refs.append(loop.call("linear_control", p_d.copy()))
     results = run_sequence(seq)
 
     def steps():
         for k, (x, p_d, want) in enumerate(zip(data["loop_x"], data["loop_p_d"], data["loop_u"])):
             yield ((k % 200) * 0.01, dict(**state(x), p_d=p_d),
-                   [("u", results[refs[k].index], want)])
+                   [("u", value(results, refs[k]), want)])
     check_sequence("Quadrotor_2D.linear_control",
                    f"LQR run (Q = diag{tuple(data['loop_Q'])}, R = diag{tuple(data['loop_R'])})",
                    steps(), rtol=1e-6, atol=1e-9)

@@ -1,9 +1,9 @@
 """tests/sequence.py: the recorder of a run, and its in-process semantics (the grader's
-``__am_batch__`` must give the same results: CONTRACT.md)."""
+``__am_batch__`` must give the same results: tests/instructor/test_protocol.py)."""
 import numpy as np
 import pytest
 
-from sequence import Ref, Sequence, run_in_process
+from sequence import Ref, Sequence, run_in_process, value
 
 
 class Counter:
@@ -96,3 +96,64 @@ def test_unknown_ops_are_refused():
     with pytest.raises(ValueError, match="unknown sequence op") as info:
         run_in_process(Counter(), [("delete", "x")])
     assert info.value.batch_index == 0
+
+
+def test_a_steps_op_runs_its_program_per_step_with_fresh_values():
+    c = Counter()
+    by = np.array([[1.0, 0.0], [0.0, 2.0], [1.0, 1.0]])
+    seq = Sequence(c)
+    steps = seq.steps()
+    kinds, bumped, xs = [], [], []
+    for k in range(3):
+        steps.step()
+        steps.set("calls", np.int64(10 * (k + 1)))        # a numpy int...
+        kinds.append(steps.call("echo", np.int64(10 * (k + 1))))
+        bumped.append(steps.call("bump", by[k]))
+        xs.append(steps.get("x"))
+    after = seq.get("calls")
+    results = seq.run()
+    assert len(results) == 2 and results[after.index] == 31
+    assert [value(results, r) for r in kinds] == [10, 20, 30]     # ...is a plain int there
+    assert all(type(value(results, r)) is int for r in kinds)
+    want = np.cumsum(by, axis=0)
+    for refs in (bumped, xs):                             # snapshots, not the one array
+        np.testing.assert_array_equal([value(results, r) for r in refs], want)
+    np.testing.assert_array_equal(by, [[1.0, 0.0], [0.0, 2.0], [1.0, 1.0]])   # copies went in
+    assert seq.ops[0][0] == "steps" and seq.ops[0][1] == 3 and results[0][0] is None
+
+
+def test_a_failure_in_a_steps_op_says_its_step_and_entry():
+    c = Counter()
+    seq = Sequence(c)
+    seq.call("bump", 0.0)
+    steps = seq.steps()
+    for k in range(5):
+        steps.step(f"step {k} of the run")
+        steps.call("bump", 1.0)
+        steps.call("fail_at", 3)
+    with pytest.raises(ValueError, match="calls = 3") as info:
+        seq.run()
+    exc = info.value
+    assert (exc.batch_index, exc.batch_step, exc.batch_part) == (1, 1, 1)
+    assert len(exc.batch_results) == 1 and c.calls == 3
+    assert seq.where(exc) == "step 1 of the run"
+
+
+def test_every_step_of_a_steps_op_records_the_same_operations_and_results_are_read_only():
+    seq = Sequence(Counter())
+    steps = seq.steps()
+    with pytest.raises(ValueError, match="after step()"):
+        steps.get("x")
+    steps.step()
+    steps.call("bump", 1.0)
+    steps.step()
+    steps.call("bump", by=1.0)
+    with pytest.raises(ValueError, match="step 1 of a steps op records other operations"):
+        seq.run()
+    seq = Sequence(Counter())
+    steps = seq.steps()
+    steps.step()
+    x = steps.get("x")
+    seq.call("echo", x)                                   # a step's result is read only
+    with pytest.raises(ValueError, match="read, not passed on"):
+        seq.run()

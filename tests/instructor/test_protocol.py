@@ -327,3 +327,70 @@ def test_a_dead_worker_fails_the_batch_as_a_process_failure(student, monkeypatch
     monkeypatch.setitem(session._STATE, "restarts", session.MAX_RESTARTS)   # no new one
     with pytest.raises(WorkerError):
         type(robot).__am_batch__(robot, OPS, Ref)
+
+
+def test_a_list_of_like_arrays_crosses_as_one_array_and_comes_back_as_fresh_arrays():
+    codec = Codec()
+    rows = [np.arange(3.0) + k for k in range(4)]
+    wire = codec.encode(rows)
+    assert set(wire) == {protocol.Tag.ROWS}                     # one tag, not four
+    back = codec.decode(json.loads(json.dumps(wire)))
+    assert type(back) is list and len(back) == 4
+    assert all(type(b) is np.ndarray and np.array_equal(b, r) for b, r in zip(back, rows))
+    back[0][0] = -1.0
+    assert back[1][0] == 1.0 and not np.shares_memory(back[0], back[1])
+    for mixed in ([np.zeros(2), np.zeros(3)], [np.zeros(2), 1.0], [np.float64(1)] * 3,
+                  [np.array(1.0), np.array(2.0)], [np.zeros(2), np.zeros(2, int)]):
+        assert codec.encode(mixed) == [codec.encode(v) for v in mixed]   # each its own
+    with pytest.raises(ProtocolError):
+        codec.decode({protocol.Tag.ROWS: codec.encode(np.arange(3.0))})   # not rows
+
+
+def _steps_run(robot, n, xs=None):
+    """A steps op of ``n`` steps on ``robot``: its Sequence and the Refs of its results."""
+    from sequence import Sequence                 # tests/sequence.py, as the graded tests
+    seq = Sequence(robot)
+    seq.set("calls", 0)
+    steps, refs = seq.steps(), []
+    for k, gain in enumerate(np.linspace(0.5, 1.0, n)):
+        steps.step(f"step {k} of the run")
+        steps.set("k", gain)                      # a numpy scalar: a plain float there
+        if xs is not None:
+            steps.set("x", xs[k])
+        refs += [steps.call("step", np.array([2.0 * k, 1.0])), steps.get("x"),
+                 steps.get("calls"), steps.get("norm"), steps.call("noisy"), steps.get("k")]
+    refs.append(seq.get("calls"))
+    return seq, refs
+
+
+def test_a_steps_op_is_one_request_with_the_in_process_results(student):
+    from sequence import value
+    module, real = student
+    seq, refs = _steps_run(module.Robot(), 7)
+    here, _ = _steps_run(real.Robot(), 7)
+    before = requests()
+    results = seq.run()
+    assert requests() == before + 1
+    expected = here.run()                          # no __am_batch__: run in this process
+    assert len(refs) == 6 * 7 + 1 and value(results, refs[-1]) == 7
+    for ref in refs:
+        got, want = value(results, ref), value(expected, ref)
+        assert type(got) is type(want) and np.array_equal(got, want)
+    xs = [value(results, r) for r in refs[1:-1:6]]
+    assert len(xs) == 7 and not np.array_equal(xs[0], xs[1])            # snapshots
+    assert not np.shares_memory(xs[0], xs[1])
+
+
+def test_a_failure_in_a_steps_op_is_the_in_process_one_with_its_step(student):
+    module, real = student
+    xs = [np.zeros(2), np.zeros(2), np.zeros(3), np.zeros(2)]      # step 2: x of 3 values
+    failures = []
+    for robot in (module.Robot(), real.Robot()):
+        seq, _ = _steps_run(robot, 4, xs)
+        with pytest.raises(ValueError) as info:
+            seq.run()
+        exc = info.value
+        failures.append((str(exc), exc.batch_index, exc.batch_step, exc.batch_part,
+                         len(exc.batch_results), seq.where(exc), robot.calls))
+    assert failures[0][0].startswith(failures[1][0].strip())   # and where: [file:line]
+    assert failures[0][1:] == failures[1][1:] == (1, 2, 2, 1, "step 2 of the run", 3)

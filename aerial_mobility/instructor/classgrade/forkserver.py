@@ -45,7 +45,7 @@ import sys
 import tempfile
 
 PRELOAD = ("numpy", "numpy.linalg", "numpy.random", "scipy", "scipy.linalg", "scipy.signal",
-           "scipy.integrate", "scipy.spatial.transform", "control", "matplotlib",
+           "scipy.integrate", "scipy.spatial.transform", "scipy.stats", "control", "matplotlib",
            "matplotlib.pyplot", "matplotlib.figure", "matplotlib.font_manager", "pytest",
            "_pytest.python", "_pytest.capture", "_pytest.junitxml", "hypothesis",
            "hypothesis.strategies", "hypothesis.extra.numpy", "meshcat", "json", "argparse",

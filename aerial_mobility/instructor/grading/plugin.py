@@ -80,6 +80,18 @@ def pytest_runtest_makereport(item, call):
 
 
 @pytest.hookimpl(tryfirst=True)
+def pytest_unconfigure(config):
+    """The results are all sent (the session's summary is written too): the channel closes
+    first, so that the grader, which reads it to its end, need not wait for pytest's own
+    cleanup (a garbage collection, the interpreter's teardown) before it ends the process."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    channel = config.pluginmanager.get_plugin("am_results")
+    if channel is not None:
+        channel.close()
+
+
+@pytest.hookimpl(tryfirst=True)
 def pytest_sessionfinish(session):
     """For the grader: the sandbox's notes, and where each module of the package came from."""
     send(session.config, sandbox_notes=am_sandbox.notes())

@@ -15,7 +15,7 @@ import am_reference.quadrotor as ref_3d
 import am_reference.quadrotor_2d as ref_2d
 import am_reference.trajectories as ref_traj
 from feedback import run_sequence
-from sequence import Sequence
+from sequence import Sequence, Steps, value
 
 
 class _StudentModule:
@@ -81,7 +81,7 @@ def run(seq, what=""):
 
 def values(results, refs):
     """{name: value} of the ``get`` ops ``refs`` ({name: Ref}) after a run."""
-    return {name: results[ref.index] for name, ref in refs.items()}
+    return {name: value(results, ref) for name, ref in refs.items()}
 
 
 def random_rotation(rng):
@@ -116,7 +116,7 @@ def noise_check(label, make_student, make_reference, put_state, states, inputs, 
     """One-step noise statistics of the student's model (see tests/feedback.py): from each
     state, ``per_state`` noisy steps of the student's vehicle (one Sequence) against the
     noise-free step of the reference. ``put_state(seq_or_robot, x)`` puts a state (records
-    on a Sequence); ``split(values)`` -> (exact part, noisy part) of {p, v, ...} after a
+    on a Sequence's steps); ``split(values)`` -> (exact part, noisy part) of {p, v, ...} after a
     step: the exact part (p, attitude, u) must equal the reference, the noisy part must be
     the reference plus independent normal noise of standard deviation ``sigmas``. The
     noise must come from ``self.rng``: ``reset(seed)`` replays the draws of
@@ -125,22 +125,24 @@ def noise_check(label, make_student, make_reference, put_state, states, inputs, 
     read = ("p", "v", "omega", "u", "theta") if "2D" in label else ("p", "v", "omega", "u", "q", "R")
     robot = make_student()
     seq, refs = Sequence(robot), []
+    steps = seq.steps()
     for i, (x, u) in enumerate(zip(states, inputs)):
         for n in range(per_state):
-            seq.mark(f"noisy step {n} from state {i}")
-            put_state(seq, x)
-            seq.call("dynamics", np.array(u))
-            refs.append({name: seq.get(name) for name in read})
+            steps.step(f"noisy step {n} from state {i}")
+            put_state(steps, x)
+            steps.call("dynamics", np.array(u))
+            refs.append({name: steps.get(name) for name in read})
     replays = {}
     for other in (seed, seed + 1):
         seq.call("reset", seed=other)
         seq.put(sigma_t=robot_sigmas(robot)[0], sigma_r=robot_sigmas(robot)[1])
         replays[other] = []
+        steps = seq.steps()
         for n in range(3):
-            seq.mark(f"noisy step {n} from state 0 after reset(seed={other})")
-            put_state(seq, states[0])
-            seq.call("dynamics", np.array(inputs[0]))
-            replays[other].append({name: seq.get(name) for name in read})
+            steps.step(f"noisy step {n} from state 0 after reset(seed={other})")
+            put_state(steps, states[0])
+            steps.call("dynamics", np.array(inputs[0]))
+            replays[other].append({name: steps.get(name) for name in read})
     results = run(seq, f" ({label}, noise on)")
     residuals, origin, first = [], [], []
     for i, (x, u) in enumerate(zip(states, inputs)):
@@ -238,24 +240,45 @@ def reference_loop(model, law, n, names, disturbance=None, extra=()):
 
 
 def force_model(seq, log, names, label, read=None):
-    """Record on ``seq`` (the student's vehicle): per logged step, put the reference's state
-    before it (``names``; and d) and apply the reference's command; read ``read`` (default
-    ``names``) and u after it. Returns the refs, one {name: Ref} per step."""
+    """Record on ``seq`` (the student's vehicle), as one steps op: per logged step, put the
+    reference's state before it (``names``; and d) and apply the reference's command; read
+    ``read`` (default ``names``) and u after it. Returns the refs, one {name: Ref} per step."""
     refs = []
     names_read = tuple(read or names)
+    steps = seq.steps()
     for k, entry in enumerate(log):
-        seq.mark(f"step {k} (t = {entry['before']['t']:.2f} s) of {label}")
-        seq.put(**{name: entry["before"][name] for name in names})
+        steps.step(f"step {k} (t = {entry['before']['t']:.2f} s) of {label}")
+        steps.put(**{name: entry["before"][name] for name in names})
         if "d" in entry["before"]:
-            seq.set("d", entry["before"]["d"])
-        seq.call("dynamics", entry["u"])
-        refs.append({name: seq.get(name) for name in names_read + ("u",)})
+            steps.set("d", entry["before"]["d"])
+        steps.call("dynamics", entry["u"])
+        refs.append({name: steps.get(name) for name in names_read + ("u",)})
     return refs
+
+
+def agree_at_every_step(pairs, rtol=RTOL, atol=ATOL):
+    """Does every ``(name, got, want)`` of every step agree, as :func:`mismatches` would
+    find one by one? (All steps at once; False also when they cannot be stacked.)"""
+    if not pairs or any(len(q) != len(pairs[0]) for q in pairs):
+        return False
+    for j in range(len(pairs[0])):
+        try:
+            got = np.asarray([q[j][1] for q in pairs], dtype=float)
+            want = np.asarray([q[j][2] for q in pairs], dtype=float)
+        except (TypeError, ValueError):
+            return False
+        if got.shape != want.shape or (np.isnan(got) != np.isnan(want)).any() or \
+                not np.isclose(got, want, rtol=rtol, atol=atol).all():
+            return False
+    return True
 
 
 def departs(label, pairs, log, rtol=LOOP_RTOL, atol=LOOP_ATOL):
     """'' when every ``(name, got, want)`` of every step agrees, else the first step (and
     quantity) where the student's function departs from the reference run."""
+    pairs = [list(quantities) for quantities in pairs]
+    if agree_at_every_step(pairs, rtol, atol):
+        return ""
     for k, quantities in enumerate(pairs):
         for name, got, want in quantities:
             why = mismatches(name, got, want, rtol=rtol, atol=atol)
@@ -273,22 +296,24 @@ def model_departs(label, results, refs, log, names):
 
 
 def force_law(seq, log, names, call, label, extra=()):
-    """Record on ``seq`` (the student's vehicle): per logged step, put the reference's state
-    before it (its last applied u, t and step too) and record ``call(seq, k, entry)`` (the
-    law, a Ref to its command); read ``extra`` after it. Returns [(command Ref, {extra})]."""
+    """Record on ``seq`` (the student's vehicle), as one steps op: per logged step, put the
+    reference's state before it (its last applied u, t and step too) and record
+    ``call(steps, k, entry)`` (the law, a Ref to its command); read ``extra`` after it.
+    Returns [(command Ref, {extra})]."""
     refs = []
+    steps = seq.steps()
     for k, entry in enumerate(log):
-        seq.mark(f"step {k} (t = {entry['before']['t']:.2f} s) of {label}")
-        seq.put(**{name: entry["before"][name] for name in tuple(names) + ("u", "t", "step")})
-        command = call(seq, k, entry)
-        refs.append((command, {name: seq.get(name) for name in extra}))
+        steps.step(f"step {k} (t = {entry['before']['t']:.2f} s) of {label}")
+        steps.put(**{name: entry["before"][name] for name in tuple(names) + ("u", "t", "step")})
+        command = call(steps, k, entry)
+        refs.append((command, {name: steps.get(name) for name in extra}))
     return refs
 
 
 def law_departs(label, results, refs, log, extra=(), rtol=1e-7, atol=1e-10):
     """'' when the student's law answered the reference's command (and ``extra``) at every
     step of the reference run, else the first step where it did not."""
-    pairs = ([("u", results[c.index], e["u"])]
-             + [(name, results[more[name].index], e["extra"][name]) for name in extra]
+    pairs = ([("u", value(results, c), e["u"])]
+             + [(name, value(results, more[name]), e["extra"][name]) for name in extra]
              for (c, more), e in zip(refs, log))
     return departs(label, pairs, log, rtol=rtol, atol=atol)

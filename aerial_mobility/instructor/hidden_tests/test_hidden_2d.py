@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from hidden_support import (STATE_2D, Sequence, check, compare_runs, fail, fly, force_law,
-                            force_model, law_departs, mismatches, model_departs, noise_check,
+from hidden_support import (STATE_2D, Sequence, Steps, check, compare_runs, fail, fly,
+                            force_law, force_model, law_departs, mismatches, model_departs, noise_check,
                             quiet, random_gains, ref_2d, ref_traj, reference_loop, run,
                             student_2d, student_traj, values)
 
@@ -126,7 +126,7 @@ def test_a1_noise_statistics_at_random_states():
 
     def put(target, x):
         state = dict(p=np.array(x[0]), v=np.array(x[1]), theta=float(x[2]), omega=float(x[3]))
-        if isinstance(target, Sequence):
+        if isinstance(target, Steps):
             target.put(**state)
         else:
             for name, value in state.items():

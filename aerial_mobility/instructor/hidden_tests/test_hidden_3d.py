@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from am_reference.math_utils import quat_multiply, quat_to_R
-from hidden_support import (STATE_3D, Sequence, check, fail, force_law, force_model,
+from hidden_support import (STATE_3D, Sequence, Steps, check, fail, force_law, force_model,
                             law_departs, mismatches, model_departs, noise_check, quiet,
                             random_gains, random_rotation, ref_3d, ref_traj, reference_loop,
-                            run, student_3d, student_traj, values)
+                            run, student_3d, student_traj, value, values)
 
 R = ref_3d.Quadrotor
 ZERO = np.zeros(3)
@@ -147,7 +147,7 @@ def test_b1_noise_statistics_at_random_states():
     def put(target, x):
         state = dict(p=np.array(x[0]), v=np.array(x[1]), q=np.array(x[2]),
                      R=quat_to_R(np.array(x[2])), omega=np.array(x[3]), d=np.array(x[4]))
-        if isinstance(target, Sequence):
+        if isinstance(target, Steps):
             target.put(**state)
         else:
             set_attributes(target, state)
@@ -269,7 +269,7 @@ def b2_departs(label, results, refs, log):
         return ""
     for k, ((command, _), entry) in enumerate(zip(refs, log)):
         step = thrust_torques(f"{label}: at step {k} (t = {entry['before']['t']:.2f} s)",
-                              results[command.index], entry["u"])
+                              value(results, command), entry["u"])
         if step:
             return step
     return why
@@ -437,7 +437,7 @@ def force_estimator(seq, method, logs, legs):
 
 
 def estimator_departs(label, results, refs, log):
-    pairs = ([("d_hat", results[d_hat.index], entry["extra"]["d_hat"])]
+    pairs = ([("d_hat", value(results, d_hat), entry["extra"]["d_hat"])]
              for (d_hat, _), entry in zip(refs, log))
     from hidden_support import departs
     return departs(label, pairs, log, rtol=1e-7, atol=1e-10)
@@ -481,7 +481,7 @@ def test_b3_estimates_converge_to_a_constant_disturbance():
         seq.put(adaptive=method, sigma_t=0.0, sigma_r=0.0)
         refs = force_estimator(seq, method, logs, legs)[0]
         results = run(seq)
-        d_hat = np.asarray(results[refs[-1][0].index], dtype=float)
+        d_hat = np.asarray(value(results, refs[-1][0]), dtype=float)
         if d_hat.shape != (3,) or not np.linalg.norm(d_hat - d) < 0.05:
             fail(f"Quadrotor ({method} estimator) along the reference adaptive run under the "
                  f"constant disturbance {d}: after {steps} steps d_hat = {d_hat}, expected "

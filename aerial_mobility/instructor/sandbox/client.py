@@ -228,6 +228,12 @@ class Client(Codec):
                                 len(results) != index:
                             raise ProtocolError("a malformed failure of a batch") from None
                         exc.batch_index, exc.batch_results = index, self.decode(results)
+                        step, part = message.get(Key.STEP), message.get(Key.PART)
+                        if step is not None or part is not None:     # in a steps op
+                            if type(step) is not int or type(part) is not int:
+                                raise ProtocolError("a malformed failure of a batch") \
+                                    from None
+                            exc.batch_step, exc.batch_part = step, part
                     return False, exc
             return True, self.decode(message.get(Key.RESULT))
 

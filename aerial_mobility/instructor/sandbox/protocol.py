@@ -46,7 +46,10 @@ class Batch:
     SET = "set"                # [set, name, value]: setattr(obj, name, value) -> None
     CALL = "call"              # [call, method, args, kwargs]: getattr(obj, method)(...)
     GET = "get"                # [get, name]: getattr(obj, name)
-    KINDS = (SET, CALL, GET)
+    STEPS = "steps"            # [steps, n, program]: n steps of a program of set / call /
+    #                            get whose values are columns (value k at step k); the
+    #                            result: per program entry, its n results (None for a set)
+    KINDS = (SET, CALL, GET, STEPS)
 
 
 class Tag:
@@ -61,6 +64,7 @@ class Tag:
     TEST_OBJECT = "__o"        # an object of the test process (a token)
     RECORD = "__r"             # a dataclass of the student's modules, field by field
     REF = "__ref"              # in a batch: the result of an earlier op
+    ROWS = "__rows"            # a list of arrays of one dtype and shape: {__rows: array}
 
 
 class Key:
@@ -91,6 +95,7 @@ class Key:
     GET = "get"                # a callback: read the attribute (no call)
     OPS = "ops"                # a batch's operations
     INDEX = "i"                # a batch's failing op
+    STEP, PART = "ik", "ij"    # in a steps op: the failing step, its program entry
     RESULTS = "rs"             # a batch's results before it
     # an error
     TYPE, MESSAGE, PLAIN, ATTRIBUTE, WHERE = "type", "msg", "plain", "attr", "where"
@@ -105,6 +110,7 @@ class Key:
 
 MAX_MESSAGE = 64 << 20            # bytes in one message
 MAX_DEPTH = 32                    # nesting of lists / tuples / dicts in one value
+MAX_STEPS = 1 << 20               # steps of one steps operation
 DTYPES = {"f": "<f8", "i": "<i8", "u": "<i8", "b": "|b1", "c": "<c16"}
 HEADER = struct.Struct("!I")
 STUB = re.compile(r"^Problem [AB]-\d")
@@ -190,6 +196,21 @@ def decode_array(v):
     return np.frombuffer(raw, dtype=dtype).reshape(shape).astype(dtype[1:], copy=True)
 
 
+def _rows(items):
+    """A list of at least two arrays of one plain dtype and one shape (not 0-d), as one
+    stacked array (one tag on the wire, not one per array); None for any other list."""
+    if len(items) < 2:
+        return None
+    first = items[0]
+    if type(first) is not np.ndarray or not first.ndim or first.dtype.kind not in DTYPES:
+        return None
+    dtype, shape = first.dtype, first.shape
+    for a in items:
+        if type(a) is not np.ndarray or a.dtype != dtype or a.shape != shape:
+            return None
+    return np.stack(items)
+
+
 def _scalar(x):
     """A plain Python number for a numpy scalar or a subclass of a builtin number."""
     if isinstance(x, (bool, np.bool_)):
@@ -268,6 +289,9 @@ class Codec:
         if t is Encoded:
             return x.value
         if t is list:
+            rows = _rows(x)
+            if rows is not None:
+                return {Tag.ROWS: encode_array(rows)}
             return [self.encode(v, depth + 1) for v in x]
         if t is tuple:
             return {Tag.TUPLE: [self.encode(v, depth + 1) for v in x]}
@@ -301,6 +325,11 @@ class Codec:
             raise ProtocolError("a value of unknown kind")
         if Tag.ARRAY in v:
             return decode_array(v)
+        if Tag.ROWS in v and isinstance(v[Tag.ROWS], dict):
+            rows = decode_array(v[Tag.ROWS])
+            if rows.ndim < 2:
+                raise ProtocolError("malformed rows")
+            return [row.copy() for row in rows]
         if Tag.TUPLE in v and isinstance(v[Tag.TUPLE], list):
             return tuple(self.decode(x, depth + 1) for x in v[Tag.TUPLE])
         if Tag.DICT in v and isinstance(v[Tag.DICT], list):

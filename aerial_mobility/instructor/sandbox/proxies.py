@@ -73,7 +73,8 @@ def run_batch(obj, ops, ref_type):
     student's object ``obj`` in ONE request; returns the list of results (None for a set).
 
     If op k raises, the exception a direct call would have raised is raised, with
-    ``batch_index = k`` and ``batch_results`` (the results before it). The worker runs the
+    ``batch_index = k`` and ``batch_results`` (the results before it); in a steps op also
+    ``batch_step`` and ``batch_part`` (its step and program entry). The worker runs the
     ops (callbacks to overridden methods included); it says nothing the tests take on
     trust: every result is data the tests check, as with direct calls."""
     c = client()
@@ -101,9 +102,12 @@ def run_batch(obj, ops, ref_type):
     return results
 
 
-def _encode_op(c, op):
+def _encode_op(c, op, in_steps=False):
     kind = op[0] if isinstance(op, (tuple, list)) and op else None
-    if kind not in Batch.KINDS or not isinstance(op[1], str) or \
+    if kind == Batch.STEPS and not in_steps and len(op) == 3 and type(op[1]) is int and \
+            op[1] >= 0 and isinstance(op[2], list):
+        return [kind, op[1], [_encode_op(c, entry, True) for entry in op[2]]]
+    if kind not in Batch.KINDS or kind == Batch.STEPS or not isinstance(op[1], str) or \
             len(op) != {Batch.SET: 3, Batch.GET: 2, Batch.CALL: 4}[kind]:
         raise ValueError(f"not an operation of a batch: {op!r:.100}")
     if kind == Batch.SET:
@@ -270,6 +274,8 @@ class ProxyClient(Client):
     def encode_other(self, x, depth):
         if self.batch_ref is not None and type(x) is self.batch_ref[0]:
             k = getattr(x, "index", None)
+            if getattr(x, "part", None) is not None:
+                raise ValueError(f"{x!r}: the results of a steps op are read, not passed on")
             if type(k) is not int or not 0 <= k < self.batch_ref[1]:
                 raise ValueError(f"a reference to op {k!r} in op {self.batch_ref[1]} of a "
                                  "batch (only earlier ops' results)")
