@@ -102,6 +102,12 @@ if first[:1] != [b"pid"]:
     conn.close()
     real()                                       # refused before anything ran
 pid = int(first[1])
+for fd in fds:                                # the run has its own copies: a pipe or socket
+    if fd > 2:                                # it closes is closed (its reader sees the end)
+        try:
+            os.close(fd)
+        except OSError:
+            pass
 def forward(signum, frame):
     try:
         os.kill(pid, signum)

@@ -25,14 +25,15 @@ from .results import CHANNEL_ENV, LIMIT_ENV, parse_records, read_channel
 from .staging import PLUGIN_NAME
 
 
-#: ``python -c LAUNCH TOP LOCK ARGS...``: the launcher (in the grader's namespace) makes a
-#: PID namespace whose init is the test process (``pytest.main(ARGS)``) and waits for it.
+#: ``python -c LAUNCH TOP LOCK FD ARGS...``: the launcher (in the grader's namespace) makes
+#: a PID namespace whose init is the test process (``pytest.main(ARGS)``) and waits for it,
+#: holding nothing of the results pipe FD (its end is the test process's closing it).
 #: The grader's death reaches it as SIGTERM (set before the exec and checked): it ends the
 #: test process (so its whole namespace), removes the grade's folder TOP and the uid's
 #: lock LOCK ("-": none) and ends. Not root, or no PID namespace: pytest runs right here.
 LAUNCH = """
 import ctypes, os, select, shutil, signal, sys
-top, lock, args = sys.argv[1], sys.argv[2], sys.argv[3:]
+top, lock, channel, args = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4:]
 libc = ctypes.CDLL(None, use_errno=True)
 if os.geteuid() != 0 or libc.unshare(0x20000000) != 0:       # CLONE_NEWPID
     import pytest
@@ -49,6 +50,7 @@ if child == 0:                                               # PID 1: the test p
     import pytest
     sys.exit(int(pytest.main(args)))
 os.close(alive_r)
+os.close(channel)
 def orphaned(signum, frame):                                 # the grader died
     os.kill(child, signal.SIGKILL)
     os.waitpid(child, 0)
@@ -150,7 +152,7 @@ def run_graded(project, top, hidden, time_limit, test_time_limit=None, lock=None
     with open(log_path, "w") as log, _forwarding_signals(holder):
         try:
             proc = subprocess.Popen(
-                [sys.executable, "-c", LAUNCH, str(top), str(lock or "-"),
+                [sys.executable, "-c", LAUNCH, str(top), str(lock or "-"), str(write_fd),
                  "-q", "--assert=plain", "-p", "no:cacheprovider", "-p", PLUGIN_NAME,
                  "--continue-on-collection-errors", "-o", "addopts=", "-m", selection,
                  "--rootdir", str(project), *paths],
