@@ -15,20 +15,18 @@ from round to round (so that a change of the machine's load falls on both):
 - **one by one**: ``grade SUB --json PATH`` (this tree's single grade) on each submission of
   the round in turn.
 
-Printed: wall and CPU seconds per side (CPU: every process waited for, the graded ones
-included), the ratio class / one by one, the load average around each round, and whether
-both sides gave every submission the same total.
+Printed: wall and CPU seconds per side (CPU: ``cpu_count``, every process each command
+started, the graded ones included), the ratio class / one by one, the load average around
+each round, and whether both sides gave every submission the same total.
 """
 import argparse
 import csv
 import json
 import os
-import resource
 import shutil
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,12 +35,9 @@ sys.path.insert(0, str(ROOT))
 from aerial_mobility.instructor import mutations  # noqa: E402
 from aerial_mobility.instructor.grading import student_files  # noqa: E402
 
+import cpu_count  # noqa: E402  (benchmarks/, next to this script)
+
 GRADE = [sys.executable, "-m", "aerial_mobility.instructor.grade"]
-
-
-def cpu():
-    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return usage.ru_utime + usage.ru_stime
 
 
 def build_class(folder, n):
@@ -65,24 +60,22 @@ def build_class(folder, n):
 
 def one_by_one(folder, names, hidden, top):
     """The single grade on each submission in turn: (wall s, CPU s, {name: total})."""
-    totals = {}
-    c0, start = cpu(), time.monotonic()
+    totals, wall, used = {}, 0.0, 0.0
     for name in names:
         target = top / f"{name}.json"
-        proc = subprocess.run(GRADE + [str(folder / name), "--json", str(target)]
-                              + (["--hidden"] if hidden else []), cwd=ROOT,
-                              capture_output=True, text=True)
+        proc, seconds, cpu = cpu_count.run(GRADE + [str(folder / name), "--json", str(target)]
+                                           + (["--hidden"] if hidden else []), cwd=ROOT,
+                                           capture_output=True, text=True)
+        wall, used = wall + seconds, used + cpu
         totals[name] = json.loads(target.read_text())["total"] if proc.returncode == 0 \
             else None
-    return time.monotonic() - start, cpu() - c0, totals
+    return wall, used, totals
 
 
 def class_grade(folder, out, workers, hidden, secret):
     args = GRADE + [str(folder), "--class", "--out", str(out), "--workers", str(workers),
                     "--force", "--secret-file", str(secret)] + (["--hidden"] if hidden else [])
-    c0, start = cpu(), time.monotonic()
-    proc = subprocess.run(args, cwd=ROOT, capture_output=True, text=True)
-    seconds, used = time.monotonic() - start, cpu() - c0
+    proc, seconds, used = cpu_count.run(args, cwd=ROOT, capture_output=True, text=True)
     if proc.returncode not in (0, 1):
         raise SystemExit(f"the class grade failed: {proc.stderr.strip()[-300:]}")
     with open(out / "grades.csv", newline="") as f:
@@ -138,10 +131,10 @@ def main():
             print(f"| {label} | {wall:.0f} | {wall / len(names):.1f} | "
                   f"{used / len(names):.1f} |")
         ratio = sides["class"][0] / sides["one by one"][0]
-        print(f"\nclass / one by one: {ratio:.2f} wall (target <= 0.33), "
-              f"{sides['class'][1] / sides['one by one'][1]:.2f} CPU; load average "
+        print(f"\nclass / one by one: {ratio:.3f} wall (target <= 1/3), "
+              f"{sides['class'][1] / sides['one by one'][1]:.3f} CPU; load average "
               f"{min(loads):.1f} to {max(loads):.1f} "
-              f"(1-minute, sampled around each round)")
+              f"(1-minute, sampled around each round); {cpu_count.HOW}")
         print(f"totals equal on both sides: {len(names) - len(differ)} of {len(names)}"
               + (f" (differ: {', '.join(differ)})" if differ else ""))
         return 0 if not differ else 1

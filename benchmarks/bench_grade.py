@@ -9,19 +9,19 @@
   with its ``--as-root``, which runs them as root rather than as ``nobody``).
 
 The two sides alternate (now, cf26c80, cf26c80, now, ...), N pairs; the script prints each
-run's wall and CPU seconds (this process's children, all waited for) with the load average,
-then both medians and their ratio (target: now / cf26c80 <= 1.2). Both must score 100.
+run's wall and CPU seconds (``cpu_count``: every process the command started) with the load
+average, then both medians and their ratio (target: now / cf26c80 <= 1.2). Both must score 100.
 """
 import argparse
 import os
 import re
-import resource
 import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
+
+import cpu_count  # benchmarks/, next to this script
 
 ROOT = Path(__file__).resolve().parents[1]
 BASELINE_COMMIT = "cf26c80"
@@ -38,14 +38,10 @@ def baseline_tree(folder):
 def run(tree, extra):
     """One grade of ``tree``'s own solution: (wall s, CPU s, total points, load before)."""
     load = os.getloadavg()[0]
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    start = time.monotonic()
-    proc = subprocess.run([sys.executable, "-m", "aerial_mobility.instructor.grade", str(tree),
-                           "--hidden", *extra], cwd=tree, capture_output=True, text=True,
-                          env=dict(os.environ, PYTHONPATH=str(tree)), timeout=3600)
-    wall = time.monotonic() - start
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    proc, wall, cpu = cpu_count.run(
+        [sys.executable, "-m", "aerial_mobility.instructor.grade", str(tree), "--hidden",
+         *extra], cwd=tree, capture_output=True, text=True,
+        env=dict(os.environ, PYTHONPATH=str(tree)), timeout=3600)
     found = re.search(r"^total\s+([\d.]+) / 100", proc.stdout, re.M)
     if proc.returncode != 0 or not found:
         raise SystemExit(f"bench_grade: the grade of {tree} failed:\n{proc.stderr[-2000:]}")
@@ -81,7 +77,8 @@ def main(argv=None):
         print(f"median {name:8s} {wall:7.1f} s wall {cpu:7.1f} s CPU")
     now, old = medians["now"], medians[BASELINE_COMMIT]
     print(f"ratio now / {BASELINE_COMMIT}: {now[0] / old[0]:.2f} wall, {now[1] / old[1]:.2f} CPU "
-          f"(target <= 1.2); load average {os.getloadavg()[0]:.1f} at the end")
+          f"(target <= 1.2); load average {os.getloadavg()[0]:.1f} at the end; "
+          f"{cpu_count.HOW}")
     return 0
 
 

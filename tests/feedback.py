@@ -105,8 +105,9 @@ def check_sequence(function, label, steps, rtol=LOOP_RTOL, atol=LOOP_ATOL):
     """Teacher forcing or replay along a tabulated run: ``steps`` yields, per step k,
     ``(t, inputs, [(name, got, expected), ...])``; fails at the first step that departs."""
     steps = [(t, inputs, list(quantities)) for t, inputs, quantities in steps]
-    if _all_agree([quantities for _, _, quantities in steps], rtol, atol):
-        return len(steps)
+    if agree_at_every_step([quantities for _, _, quantities in steps], lambda got, want: (
+            np.all(np.isfinite(got)) and np.allclose(got, want, rtol=rtol, atol=atol))):
+        return len(steps)                      # as differs() finds them, all at once
     n = 0
     for k, (t, inputs, quantities) in enumerate(steps):
         n = k + 1
@@ -119,9 +120,10 @@ def check_sequence(function, label, steps, rtol=LOOP_RTOL, atol=LOOP_ATOL):
     return n
 
 
-def _all_agree(steps, rtol, atol):
-    """Does every ``(name, got, want)`` of every step agree, as ``differs`` would find one
-    by one? (All steps at once; False also when they cannot be stacked: then one by one.)"""
+def agree_at_every_step(steps, agree):
+    """Does every ``(name, got, want)`` of every step agree? ``agree(got, want)`` judges one
+    quantity at all steps at once (float arrays of one shape). False also when the steps
+    cannot be stacked: then going step by step says where and why."""
     if not steps or any(len(q) != len(steps[0]) for q in steps):
         return False
     for j in range(len(steps[0])):
@@ -130,8 +132,7 @@ def _all_agree(steps, rtol, atol):
             want = np.asarray([q[j][2] for q in steps], dtype=float)
         except (TypeError, ValueError):
             return False
-        if got.shape != want.shape or not np.all(np.isfinite(got)) or \
-                not np.allclose(got, want, rtol=rtol, atol=atol):
+        if got.shape != want.shape or not agree(got, want):
             return False
     return True
 

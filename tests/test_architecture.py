@@ -25,7 +25,8 @@ LAYERS = {
     "instructor.sandbox.protocol": 0, "instructor.sandbox.config": 0,
     "instructor.sandbox.jail": 0, "instructor.sandbox.account": 0,
     "instructor.sandbox.limits": 0, "instructor.sandbox.imports": 1,
-    "instructor.sandbox.worker": 1, "instructor.sandbox.client": 1,
+    "instructor.sandbox.steps": 1, "instructor.sandbox.worker": 2,
+    "instructor.sandbox.client": 1,
     "instructor.sandbox.proxies": 2, "instructor.sandbox": 3,
     "instructor.grading.plugin": 0,      # loaded by file name in the test process
     "instructor.grading.options": 4, "instructor.grading.intake": 5,

@@ -14,7 +14,7 @@ import pytest
 import am_reference.quadrotor as ref_3d
 import am_reference.quadrotor_2d as ref_2d
 import am_reference.trajectories as ref_traj
-from feedback import run_sequence
+from feedback import agree_at_every_step, run_sequence
 from sequence import Sequence, Steps, value
 
 
@@ -256,29 +256,13 @@ def force_model(seq, log, names, label, read=None):
     return refs
 
 
-def agree_at_every_step(pairs, rtol=RTOL, atol=ATOL):
-    """Does every ``(name, got, want)`` of every step agree, as :func:`mismatches` would
-    find one by one? (All steps at once; False also when they cannot be stacked.)"""
-    if not pairs or any(len(q) != len(pairs[0]) for q in pairs):
-        return False
-    for j in range(len(pairs[0])):
-        try:
-            got = np.asarray([q[j][1] for q in pairs], dtype=float)
-            want = np.asarray([q[j][2] for q in pairs], dtype=float)
-        except (TypeError, ValueError):
-            return False
-        if got.shape != want.shape or (np.isnan(got) != np.isnan(want)).any() or \
-                not np.isclose(got, want, rtol=rtol, atol=atol).all():
-            return False
-    return True
-
-
 def departs(label, pairs, log, rtol=LOOP_RTOL, atol=LOOP_ATOL):
     """'' when every ``(name, got, want)`` of every step agrees, else the first step (and
     quantity) where the student's function departs from the reference run."""
     pairs = [list(quantities) for quantities in pairs]
-    if agree_at_every_step(pairs, rtol, atol):
-        return ""
+    if agree_at_every_step(pairs, lambda got, want: np.isclose(got, want, rtol=rtol,
+                                                               atol=atol).all()):
+        return ""                              # as mismatches() finds them, all at once
     for k, quantities in enumerate(pairs):
         for name, got, want in quantities:
             why = mismatches(name, got, want, rtol=rtol, atol=atol)

@@ -9,8 +9,8 @@ code; :mod:`.jail` isolates it as root; :mod:`.protocol` is what they say). The 
 (:mod:`.config`).
 
 Files by who runs them: ``protocol`` both sides; ``config`` the grader; ``jail`` root in
-the worker; ``worker`` the untrusted worker; ``client``, ``proxies`` and this file the test
-process; ``account`` root in the grader. The worker loads the package from its folder under
+the worker; ``worker`` and ``steps`` the untrusted worker; ``client``, ``proxies`` and this
+file the test process; ``account`` root in the grader. The worker loads the package from its folder under
 a private name without running this file (:data:`.client.BOOT`).
 """
 from .client import STATS, active, count_calls, new_scope, notes, shutdown

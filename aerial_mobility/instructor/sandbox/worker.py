@@ -19,16 +19,17 @@ import numpy as np
 
 from . import jail
 from .config import WorkerConfig
-from .protocol import (DTYPES, MAX_STEPS, PLAIN_ERRORS, STUDENT_MODULES, Batch, Channel, Codec,
-                       Encoded, Key, Op, ProtocolError, Tag, _BIT_GENERATORS, _encode_state,
+from .protocol import (DTYPES, PLAIN_ERRORS, STUDENT_MODULES, Batch, Channel, Codec, Encoded,
+                       Key, Op, ProtocolError, Tag, _BIT_GENERATORS, _encode_state,
                        describe_error)
+from .steps import StepFailure, StepRunner
 
 PRELOAD = ("numpy", "numpy.linalg", "numpy.random", "scipy", "scipy.linalg",
            "scipy.spatial.transform", "math", "cmath", "functools", "itertools",
            "collections", "dataclasses", "typing", "enum", "warnings", "copy", "numbers")
 
 
-class Worker(Codec):
+class Worker(StepRunner, Codec):
     """The worker's side: a table of the student's objects, served on request."""
 
     def __init__(self, channel, invalid_value):
@@ -185,67 +186,6 @@ class Worker(Codec):
         finally:
             self.batches.pop()
         return results
-
-    def run_steps(self, target, op):
-        """A steps op (:data:`.protocol.Batch.STEPS`): n times its program, value k of each
-        column at step k (a fresh copy); per program entry its n results, each a snapshot
-        taken when it ran. An exception at step k of entry j: :class:`StepFailure`."""
-        if len(op) != 3 or type(op[1]) is not int or not 0 <= op[1] <= MAX_STEPS or \
-                not isinstance(op[2], list):
-            raise ProtocolError("a malformed steps operation")
-        n, program = op[1], []
-        for entry in op[2]:
-            if not isinstance(entry, list) or len(entry) < 2 or not isinstance(entry[1], str):
-                raise ProtocolError("a malformed steps operation")
-            kind, name = entry[0], entry[1]
-            if kind == Batch.SET and len(entry) == 3:
-                columns = [self.decode(entry[2])]
-                program.append((kind, name, columns[0], ()))
-            elif kind == Batch.CALL and len(entry) == 4:
-                args, kwargs = self.decode(entry[2]), self.decode(entry[3])
-                if not isinstance(args, list) or not isinstance(kwargs, dict) or \
-                        not all(isinstance(k, str) for k in kwargs):
-                    raise ProtocolError("malformed arguments")
-                columns = args + list(kwargs.values())
-                program.append((kind, name, args, kwargs))
-            elif kind == Batch.GET and len(entry) == 2:
-                columns = []
-                program.append((kind, name, None, None))
-            else:
-                raise ProtocolError("a malformed steps operation")
-            for column in columns:
-                if not (type(column) is list or type(column) is np.ndarray and column.ndim) \
-                        or len(column) != n:
-                    raise ProtocolError("a column of a steps operation without n values")
-        out = [None if kind == Batch.SET else [] for kind, *_ in program]
-        for k in range(n):
-            for j, (kind, name, args, kwargs) in enumerate(program):
-                try:
-                    if kind == Batch.SET:
-                        self.set_attribute(target, name, _fresh(args[k]))
-                        continue
-                    if kind == Batch.CALL:
-                        value = getattr(target, name)(*[_fresh(c[k]) for c in args],
-                                                      **{key: _fresh(c[k])
-                                                         for key, c in kwargs.items()})
-                    else:
-                        value = getattr(target, name)
-                    out[j].append(self.snapshot(value))
-                except ProtocolError:
-                    raise
-                except BaseException as exc:         # SystemExit, KeyboardInterrupt too
-                    raise StepFailure(exc, k, j) from None
-        return out
-
-    def snapshot(self, value):
-        """A result as it is now: a plain array copied, a plain value as it is, anything
-        else encoded at once."""
-        t = type(value)
-        if t is np.ndarray and value.dtype.kind in DTYPES:
-            return value.copy()
-        if t is float or t is int or t is bool or t is str or value is None:
-            return value
-        return Encoded(self.encode(value))
 
     def run_op(self, target, op):
         if not isinstance(op, list) or len(op) < 2 or op[0] not in Batch.KINDS or \
@@ -525,24 +465,6 @@ class BatchFailure(Exception):
     def __init__(self, exc, index, results, step=None, part=None):
         super().__init__(index)
         self.exc, self.index, self.results, self.step, self.part = exc, index, results, step, part
-
-
-class StepFailure(Exception):
-    """Step ``step`` of a steps op raised ``exc`` in program entry ``part``."""
-
-    def __init__(self, exc, step, part):
-        super().__init__(step)
-        self.exc, self.step, self.part = exc, step, part
-
-
-def _fresh(value):
-    """Value k of a column as a step receives it (as tests/sequence.py passes it): an array
-    copied, a numpy scalar as a plain number."""
-    if type(value) is np.ndarray:
-        return value.copy()
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
 
 
 class TestObject:
