@@ -101,12 +101,30 @@ def check_call(function, inputs, quantities, rtol=RTOL, atol=ATOL, where=""):
                  f"{fmt(want)} ({why}).")
 
 
+def check_calls(function, cases):
+    """``check_call`` for each ``(inputs, quantities, where, rtol, atol)`` of ``cases``, in
+    order: all at once when every quantity agrees, else one by one (so that the failure
+    named is the first that check_call meets)."""
+    groups = {}
+    for _, quantities, _, rtol, atol in cases:
+        groups.setdefault((rtol, atol), []).append(quantities)
+    if all(agree_at_every_step(group, _close(rtol, atol)) for (rtol, atol), group in groups.items()):
+        return
+    for inputs, quantities, where, rtol, atol in cases:
+        check_call(function, inputs, quantities, rtol, atol, where)
+
+
+def _close(rtol, atol):
+    """``differs`` finds nothing, for arrays of every step at once."""
+    return lambda got, want: (np.all(np.isfinite(got))
+                              and np.allclose(got, want, rtol=rtol, atol=atol))
+
+
 def check_sequence(function, label, steps, rtol=LOOP_RTOL, atol=LOOP_ATOL):
     """Teacher forcing or replay along a tabulated run: ``steps`` yields, per step k,
     ``(t, inputs, [(name, got, expected), ...])``; fails at the first step that departs."""
     steps = [(t, inputs, list(quantities)) for t, inputs, quantities in steps]
-    if agree_at_every_step([quantities for _, _, quantities in steps], lambda got, want: (
-            np.all(np.isfinite(got)) and np.allclose(got, want, rtol=rtol, atol=atol))):
+    if agree_at_every_step([quantities for _, _, quantities in steps], _close(rtol, atol)):
         return len(steps)                      # as differs() finds them, all at once
     n = 0
     for k, (t, inputs, quantities) in enumerate(steps):

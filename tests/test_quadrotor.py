@@ -14,8 +14,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from aerial_mobility import Quadrotor
-from feedback import (check_call, check_sequence, describe, fail, noise_statistics,
-                      run_sequence, table)
+from feedback import (ATOL, RTOL, check_call, check_calls, check_sequence, describe, fail,
+                      noise_statistics, run_sequence, table)
 from sequence import Sequence, value
 
 ZERO = np.zeros(3)
@@ -162,21 +162,27 @@ def test_b1_noise_enters_the_velocities_with_the_assignments_statistics():
         twin_refs.append(record_state(loop, ("v", "omega")))
     results, twin_results = run_sequence(seq), run_sequence(twin_seq)
 
-    residuals, origin, first = [], [], []
+    cases = []                             # (inputs, quantities, where, rtol, atol)
     for j, ref in enumerate(refs):
         i, n = divmod(j, per_state)
         x, d, u, want = data["step_x"][i], data["step_d"][i], data["step_u"][i], data["step_after"][i]
         got = values(results, ref)
+        inputs = dict(**state(x), d=d, u=u, noise="on")
         if n == 0:
-            check_call("Quadrotor.dynamics", dict(**state(x), d=d, u=u, noise="on"),
-                       [("u (clipped, stored)", got["u"], data["step_applied"][i]),
-                        ("p (no noise on p)", got["p"], want[0:3]),
-                        ("q (no noise on q)", same_sign(got["q"], want[6:10]), want[6:10]),
-                        ("R (= R(q))", got["R"], quat_to_R(want[6:10]))],
-                       where=f" (tabulated state {i})")
-        check_call("Quadrotor.dynamics", dict(**state(x), d=d, u=u, noise="on"),
-                   [("v", got["v"], want[3:6]), ("omega", got["omega"], want[10:13])],
-                   rtol=0.0, atol=1e300, where=f" (tabulated state {i}, noisy step {n})")
+            cases.append((inputs, [("u (clipped, stored)", got["u"], data["step_applied"][i]),
+                                   ("p (no noise on p)", got["p"], want[0:3]),
+                                   ("q (no noise on q)", same_sign(got["q"], want[6:10]),
+                                    want[6:10]),
+                                   ("R (= R(q))", got["R"], quat_to_R(want[6:10]))],
+                          f" (tabulated state {i})", RTOL, ATOL))
+        cases.append((inputs, [("v", got["v"], want[3:6]), ("omega", got["omega"], want[10:13])],
+                      f" (tabulated state {i}, noisy step {n})", 0.0, 1e300))
+    check_calls("Quadrotor.dynamics", cases)
+    residuals, origin, first = [], [], []
+    for j, ref in enumerate(refs):
+        i, n = divmod(j, per_state)
+        want = data["step_after"][i]
+        got = values(results, ref)
         residuals.append(np.r_[np.asarray(got["v"], dtype=float) - want[3:6],
                                np.asarray(got["omega"], dtype=float) - want[10:13]])
         origin.append(i)
@@ -253,19 +259,22 @@ def test_random_rotor_inputs_keep_the_quaternion_unit_and_u_clipped(inputs, seed
         refs.append(record_state(loop, ("q", "R", "u")))
     results = run_sequence(seq, f" (seed {seed}, noise on, random rotor forces)")
     umax = 0.012 * 9.81
+    cases = []                             # (inputs, quantities, where, rtol, atol)
     for k, (u, ref) in enumerate(zip(inputs, refs)):
         got = values(results, ref)
-        q, R = np.asarray(got["q"], dtype=float), np.asarray(got["R"], dtype=float)
+        q, R = got["q"], got["R"]
         where = f" (seed {seed}, noise on, step {k} of {len(inputs)} random inputs)"
-        check_call("Quadrotor.dynamics", dict(u=u),
-                   [("q", q, np.zeros(4)), ("R", R, np.eye(3))], rtol=0.0, atol=1e300,
-                   where=where)
-        check_call("Quadrotor.dynamics", dict(u=u),
-                   [("|q| (a unit quaternion)", np.linalg.norm(q), 1.0),
-                    ("R R^T (R = R(q) a rotation)", R @ R.T, np.eye(3)),
-                    ("det R", np.linalg.det(R), 1.0),
-                    ("u (clipped, stored)", got["u"], np.clip(u, 0.0, umax))],
-                   rtol=0.0, atol=1e-9, where=where)
+        cases.append((dict(u=u), [("q", q, np.zeros(4)), ("R", R, np.eye(3))], where, 0.0,
+                      1e300))
+        if np.shape(q) != (4,) or np.shape(R) != (3, 3):
+            break                          # check_calls names it, before the values below
+        q, R = np.asarray(q, dtype=float), np.asarray(R, dtype=float)
+        cases.append((dict(u=u), [("|q| (a unit quaternion)", np.linalg.norm(q), 1.0),
+                                  ("R R^T (R = R(q) a rotation)", R @ R.T, np.eye(3)),
+                                  ("det R", np.linalg.det(R), 1.0),
+                                  ("u (clipped, stored)", got["u"], np.clip(u, 0.0, umax))],
+                      where, 0.0, 1e-9))
+    check_calls("Quadrotor.dynamics", cases)
 
 
 # ------------------------------------------------------------------ B-2

@@ -12,8 +12,8 @@ import scipy.linalg
 
 from aerial_mobility import Quadrotor_2D
 from aerial_mobility.quadrotor_2d import lqr_hover_model
-from feedback import (check_call, check_sequence, describe, fail, noise_statistics,
-                      run_sequence, table)
+from feedback import (ATOL, RTOL, check_call, check_calls, check_sequence, describe, fail,
+                      noise_statistics, run_sequence, table)
 from sequence import Sequence, value
 
 GAIN_NAMES = ("K_P", "K_D", "K_Ptau", "K_Dtau")
@@ -133,21 +133,26 @@ def test_a1_noise_enters_the_velocities_with_the_assignments_statistics():
         twin_refs.append(record_state(loop, ("v", "omega")))
     results, twin_results = run_sequence(seq), run_sequence(twin_seq)
 
-    residuals, origin, first = [], [], []
+    cases = []                               # (inputs, quantities, where, rtol, atol)
     for j, ref in enumerate(refs):
         i, n = divmod(j, per_state)
         x, u, want, want_u = (data["step_x"][i], data["step_u"][i], data["step_after"][i],
                               data["step_applied"][i])
         got = values(results, ref)
+        inputs = dict(**state(x), u=u, noise="on")
         if n == 0:
-            check_call("Quadrotor_2D.dynamics", dict(**state(x), u=u, noise="on"),
-                       [("u (clipped, stored)", got["u"], want_u),
-                        ("p (no noise on p)", got["p"], want[0:2]),
-                        ("theta (no noise on theta)", got["theta"], want[4])],
-                       where=f" (tabulated state {i})")
-        check_call("Quadrotor_2D.dynamics", dict(**state(x), u=u, noise="on"),
-                   [("v", got["v"], want[2:4]), ("omega", got["omega"], want[5])],
-                   rtol=0.0, atol=1e300, where=f" (tabulated state {i}, noisy step {n})")
+            cases.append((inputs, [("u (clipped, stored)", got["u"], want_u),
+                                   ("p (no noise on p)", got["p"], want[0:2]),
+                                   ("theta (no noise on theta)", got["theta"], want[4])],
+                          f" (tabulated state {i})", RTOL, ATOL))
+        cases.append((inputs, [("v", got["v"], want[2:4]), ("omega", got["omega"], want[5])],
+                      f" (tabulated state {i}, noisy step {n})", 0.0, 1e300))
+    check_calls("Quadrotor_2D.dynamics", cases)
+    residuals, origin, first = [], [], []
+    for j, ref in enumerate(refs):
+        i, n = divmod(j, per_state)
+        want = data["step_after"][i]
+        got = values(results, ref)
         residuals.append(np.r_[np.asarray(got["v"], dtype=float) - want[2:4],
                                float(got["omega"]) - want[5]])
         origin.append(i)

@@ -28,6 +28,8 @@ from .staging import PLUGIN_NAME
 #: ``python -c LAUNCH TOP LOCK FD ARGS...``: the launcher (in the grader's namespace) makes
 #: a PID namespace whose init is the test process (``pytest.main(ARGS)``) and waits for it,
 #: holding nothing of the results pipe FD (its end is the test process's closing it).
+#: SIGUSR1 (the grader has the results): it ends the test process and reaps it, then ends,
+#: so that nothing is left for a subreaper to adopt.
 #: The grader's death reaches it as SIGTERM (set before the exec and checked): it ends the
 #: test process (so its whole namespace), removes the grade's folder TOP and the uid's
 #: lock LOCK ("-": none) and ends. Not root, or no PID namespace: pytest runs right here.
@@ -50,6 +52,14 @@ if child == 0:                                               # PID 1: the test p
     import pytest
     sys.exit(int(pytest.main(args)))
 os.close(alive_r)
+def finished(signum, frame):                                 # SIGUSR1: the results are in
+    try:
+        os.kill(child, signal.SIGKILL)
+        os.waitpid(child, 0)
+    except OSError:
+        pass
+    os._exit(0)
+signal.signal(signal.SIGUSR1, finished)
 os.close(channel)
 def orphaned(signum, frame):                                 # the grader died
     os.kill(child, signal.SIGKILL)
@@ -126,6 +136,19 @@ def _forwarding_signals(proc_holder):
                 signal.signal(sig, old)
 
 
+def _end(proc):
+    """The results are in (or the grade stops): the launcher ends the test process and
+    reaps it (SIGUSR1, without waiting for pytest's own cleanup; through the fork server's
+    client, which passes it on), then whatever is left in its group is killed."""
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.kill(proc.pid, signal.SIGUSR1)
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        proc.wait(timeout=10)
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(proc.pid, signal.SIGKILL)                # and whatever it left running
+    proc.wait()
+
+
 def run_graded(project, top, hidden, time_limit, test_time_limit=None, lock=None,
                bounds=None):
     """Run the graded pytest (the trusted test process); returns (records, log tail,
@@ -171,8 +194,6 @@ def run_graded(project, top, hidden, time_limit, test_time_limit=None, lock=None
             else:
                 lines, timed_out = read_channel(read_fd, time.monotonic() + time_limit)
         finally:
-            with contextlib.suppress(ProcessLookupError, PermissionError):
-                os.killpg(proc.pid, signal.SIGKILL)        # and whatever it left running
-            proc.wait()
+            _end(proc)
     tail = log_path.read_text(errors="replace").strip().splitlines()[-5:]
     return parse_records(lines), tail, timed_out
