@@ -192,8 +192,9 @@ class Steps:
             return [(e[0], e[1], len(e[2]), tuple(e[3])) if e[0] == "call" else e[:2]
                     for e in entries]
         first = self.recorded[0] if self.recorded else []
+        expected = shape(first)
         for k, entries in enumerate(self.recorded):
-            if shape(entries) != shape(first):
+            if shape(entries) != expected:
                 raise ValueError(f"step {k} of a steps op records other operations than "
                                  "its step 0")
         program = []

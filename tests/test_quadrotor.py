@@ -162,11 +162,11 @@ def test_b1_noise_enters_the_velocities_with_the_assignments_statistics():
         twin_refs.append(record_state(loop, ("v", "omega")))
     results, twin_results = run_sequence(seq), run_sequence(twin_seq)
 
+    gots = [values(results, ref) for ref in refs]
     cases = []                             # (inputs, quantities, where, rtol, atol)
-    for j, ref in enumerate(refs):
+    for j, got in enumerate(gots):
         i, n = divmod(j, per_state)
         x, d, u, want = data["step_x"][i], data["step_d"][i], data["step_u"][i], data["step_after"][i]
-        got = values(results, ref)
         inputs = dict(**state(x), d=d, u=u, noise="on")
         if n == 0:
             cases.append((inputs, [("u (clipped, stored)", got["u"], data["step_applied"][i]),
@@ -179,10 +179,9 @@ def test_b1_noise_enters_the_velocities_with_the_assignments_statistics():
                       f" (tabulated state {i}, noisy step {n})", 0.0, 1e300))
     check_calls("Quadrotor.dynamics", cases)
     residuals, origin, first = [], [], []
-    for j, ref in enumerate(refs):
+    for j, got in enumerate(gots):
         i, n = divmod(j, per_state)
         want = data["step_after"][i]
-        got = values(results, ref)
         residuals.append(np.r_[np.asarray(got["v"], dtype=float) - want[3:6],
                                np.asarray(got["omega"], dtype=float) - want[10:13]])
         origin.append(i)

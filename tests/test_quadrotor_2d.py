@@ -133,12 +133,12 @@ def test_a1_noise_enters_the_velocities_with_the_assignments_statistics():
         twin_refs.append(record_state(loop, ("v", "omega")))
     results, twin_results = run_sequence(seq), run_sequence(twin_seq)
 
+    gots = [values(results, ref) for ref in refs]
     cases = []                               # (inputs, quantities, where, rtol, atol)
-    for j, ref in enumerate(refs):
+    for j, got in enumerate(gots):
         i, n = divmod(j, per_state)
         x, u, want, want_u = (data["step_x"][i], data["step_u"][i], data["step_after"][i],
                               data["step_applied"][i])
-        got = values(results, ref)
         inputs = dict(**state(x), u=u, noise="on")
         if n == 0:
             cases.append((inputs, [("u (clipped, stored)", got["u"], want_u),
@@ -149,10 +149,9 @@ def test_a1_noise_enters_the_velocities_with_the_assignments_statistics():
                       f" (tabulated state {i}, noisy step {n})", 0.0, 1e300))
     check_calls("Quadrotor_2D.dynamics", cases)
     residuals, origin, first = [], [], []
-    for j, ref in enumerate(refs):
+    for j, got in enumerate(gots):
         i, n = divmod(j, per_state)
         want = data["step_after"][i]
-        got = values(results, ref)
         residuals.append(np.r_[np.asarray(got["v"], dtype=float) - want[2:4],
                                float(got["omega"]) - want[5]])
         origin.append(i)
