@@ -1,7 +1,7 @@
 """Part A of the assignment: the planar quadrotor. Run ``python 2d.py --help``."""
 import sys
 
-from aerial_mobility.course.cli import main
+from aerial_mobility.course.cli import run
 
 if __name__ == "__main__":
-    sys.exit(main("2d"))
+    sys.exit(run("2d"))

@@ -1,7 +1,7 @@
 """Part B of the assignment: the 3D quadrotor. Run ``python quadrotor.py --help``."""
 import sys
 
-from aerial_mobility.course.cli import main
+from aerial_mobility.course.cli import run
 
 if __name__ == "__main__":
-    sys.exit(main("3d"))
+    sys.exit(run("3d"))

@@ -6,6 +6,7 @@ option that carried it (one line on stderr, exit status 2). Then one job of
 :mod:`~aerial_mobility.course.jobs` runs: the printout, the runs, the seeds or a sweep.
 """
 import argparse
+import gc
 import sys
 import textwrap
 
@@ -191,6 +192,15 @@ def translate(parser, vehicle, args):
         except ValueError as exc:
             parser.error(f"argument --sweep: {exc}")
     return todo
+
+
+def run(vehicle):
+    """What ``2d.py`` and ``quadrotor.py`` run: :func:`main` on the command line, then
+    ``gc.freeze()``: the process ends right after, and its last garbage collections would
+    otherwise walk every object the figures made (0.1-0.3 s of a job's wall time)."""
+    status = main(vehicle)
+    gc.freeze()
+    return status
 
 
 def main(vehicle, argv=None):

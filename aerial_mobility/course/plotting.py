@@ -42,6 +42,7 @@ import matplotlib
 import matplotlib.colors
 import numpy as np
 
+from .. import math_utils as mu
 from .files import atomic_path
 from .runs import DEFAULT_TOTAL_TIME, GAIN_NAMES, run_label
 
@@ -503,19 +504,17 @@ def commanded_attitude(run, log):
     if run.controller in ("integral", "l1") and log.d_hat is not None:
         used = np.concatenate([log.d_hat[1:], log.d_hat[-1:]])    # updated, then used
         f_d = f_d - used
-    from scipy.spatial.transform import Rotation
-    yaw = np.broadcast_to(ref.yaw, log.t.shape)
+    # numpy only (math_utils), not scipy's Rotation: importing scipy.spatial took 0.4 s
+    # in every figure worker
+    yaw = np.broadcast_to(np.asarray(ref.yaw, dtype=float), log.t.shape)
     z_d = f_d / np.linalg.norm(f_d, axis=1, keepdims=True)
-    R_AE = Rotation.from_euler("z", np.asarray(yaw, dtype=float)[:, None])
-    z_E = R_AE.inv().apply(z_d)
-    n = np.cross([0.0, 0.0, 1.0], z_E)
-    rho = np.arctan2(np.linalg.norm(n, axis=1), z_E[:, 2])
+    R_AE = mu.rot_z(yaw)
+    z_E = np.einsum("nji,nj->ni", R_AE, z_d)                   # R_AE^T z_d
+    n = mu.cross(np.broadcast_to([0.0, 0.0, 1.0], z_E.shape), z_E)
     norm_n = np.linalg.norm(n, axis=1, keepdims=True)
+    rho = np.arctan2(norm_n[:, 0], z_E[:, 2])
     axis = np.divide(n, norm_n, out=np.zeros_like(n), where=norm_n > 1e-12)
-    R_d = (R_AE * Rotation.from_rotvec(axis * rho[:, None])).as_matrix()
-    roll = np.arctan2(R_d[:, 2, 1], R_d[:, 2, 2])
-    pitch = -np.arcsin(np.clip(R_d[:, 2, 0], -1.0, 1.0))
-    return np.stack([roll, pitch, np.arctan2(R_d[:, 1, 0], R_d[:, 0, 0])], axis=1)
+    return mu.R_to_euler_rpy(R_AE @ mu.axis_angle_to_R(axis, rho))    # R_d = R_AE R_EB
 
 
 def _desired_path(ax, p_d, label="desired"):
@@ -609,15 +608,21 @@ def _cached_draw_text(renderer, gc, x, y, s, prop, angle, ismath=False, mtext=No
     """``RendererAgg.draw_text`` with each string rendered once per process and then
     blitted: tick labels, axis labels and legend entries repeat in every panel and every
     run, and shaping and rendering them was most of a figure's drawing time. This is the
-    one-image text path of matplotlib <= 3.10; where it does not apply (math text, another
-    matplotlib) the stock method draws."""
+    one-image text path of matplotlib <= 3.10; where it does not apply (TeX, another
+    matplotlib) the stock method draws. Math text is matplotlib's own rendering, kept as
+    an image where matplotlib (3.11) draws it glyph by glyph at every draw
+    (:func:`_math_image`)."""
     from matplotlib.backends.backend_agg import RendererAgg, get_hinting_flag
     try:
-        if ismath:
-            raise TypeError("math text")
-        key = (s, hash(prop), gc.get_antialiased(), renderer.dpi)
+        if ismath and not hasattr(RendererAgg, "_draw_text_glyphs_and_boxes"):
+            raise TypeError("math text: <= 3.10 draws it as one image already")
+        if ismath not in (False, True):
+            raise TypeError("TeX")
+        key = (s, hash(prop), gc.get_antialiased(), renderer.dpi, ismath)
         image = _TEXT_IMAGES.get(key)
-        if image is None:
+        if image is None and ismath:
+            image = _TEXT_IMAGES[key] = _math_image(renderer, gc, s, prop)
+        elif image is None:
             font = renderer._prepare_font(prop)
             font.set_text(s, 0, flags=get_hinting_flag())
             font.draw_glyphs_to_bitmap(antialiased=gc.get_antialiased())
@@ -626,10 +631,36 @@ def _cached_draw_text(renderer, gc, x, y, s, prop, angle, ismath=False, mtext=No
                                          offset[0] / 64, offset[1] / 64)
         bitmap, descent, xo, yo = image
         rad = math.radians(angle)
-        renderer._renderer.draw_text_image(bitmap, round(x + xo + descent * math.sin(rad)),
-                                           round(y + yo + descent * math.cos(rad)) + 1, angle, gc)
+        cos, sin = math.cos(rad), math.sin(rad)
+        if ismath:      # (xo, yo): the origin from the image's bottom-left corner (y up)
+            x, y = x - (xo * cos - yo * sin), y + (xo * sin + yo * cos) - 1
+            xo = yo = 0.0
+        renderer._renderer.draw_text_image(bitmap, round(x + xo + descent * sin),
+                                           round(y + yo + descent * cos) + 1, angle, gc)
     except (AttributeError, TypeError, ValueError):
         RendererAgg.draw_text(renderer, gc, x, y, s, prop, angle, ismath, mtext)
+
+
+MATH_MARGIN = 2                     # px of blank around a math text's image
+
+
+def _math_image(renderer, gc, s, prop):
+    """Math text ``s`` drawn once by matplotlib (its own parse, the one its layout uses)
+    into a blank canvas of its size: (coverage bitmap, 0, x and y of the text's origin
+    from the image's bottom-left corner, y up), the origin ``MATH_MARGIN`` px inside."""
+    from matplotlib.backends.backend_agg import RendererAgg
+    width, height, descent = renderer.get_text_width_height_descent(s, prop, ismath=True)
+    m = MATH_MARGIN
+    scratch = RendererAgg(math.ceil(width) + 2 * m, math.ceil(height) + 2 * m, renderer.dpi)
+    scratch.mathtext_parser = renderer.mathtext_parser      # its cache holds the parse
+    ink = scratch.new_gc()
+    ink.set_foreground("black")
+    ink.set_antialiased(gc.get_antialiased())
+    baseline = scratch.height - m - descent
+    RendererAgg.draw_mathtext(scratch, ink, m, baseline, s, prop, 0)
+    ink.restore()
+    coverage = np.array(np.asarray(scratch.buffer_rgba())[..., 3])
+    return coverage, 0.0, m, scratch.height - baseline
 
 
 _FONT_HEIGHTS = {}                  # (font, dpi) -> (ascent, descent, line gap) in pixels
