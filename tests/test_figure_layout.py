@@ -1,9 +1,12 @@
 """Every axis label of every kind of figure lies inside the figure (nothing clipped at an
 edge once saved): the run figures (2D; 3D; 3D with the B-3 row, setpoint and trajectory,
-whose 3D path panels have different boxes), the comparison figures and the sweep figures."""
+whose 3D path panels have different boxes), the comparison figures and the sweep figures;
+and so does every line of every figure's title."""
 import matplotlib
 
 matplotlib.use("Agg")
+
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -79,3 +82,27 @@ def test_every_axis_label_lies_inside_the_figure(kind):
         assert (box.x0 >= edge.x0 and box.y0 >= edge.y0 and box.x1 <= edge.x1
                 and box.y1 <= edge.y1), (kind, panel, label.get_text(), box.extents,
                                          edge.extents)
+
+
+def every_question():
+    return [(vehicle, n) for vehicle in ex.QUESTIONS for n in ex.QUESTIONS[vehicle] if n > 1]
+
+
+@pytest.mark.parametrize("vehicle, number", every_question())
+def test_every_title_fits_the_figures_width(vehicle, number):
+    """Each line of every run figure's title and of the question's comparison figure's
+    title, drawn in the title font at the figures' width, lies inside the figure with a
+    margin of 0.05 in at both edges (a line of wide letters under the character count
+    reached both edges)."""
+    runs = ex.question_runs(vehicle, number)
+    titles = [plotting.title_lines(run) for run in runs]
+    titles.append(plotting.compare_title([SimpleNamespace(run=run) for run in runs]))
+    for text in titles:
+        fig = plotting._new_figure(plotting.FIG_WIDTH, 1.0)
+        fig.set_dpi(plotting.DPI)
+        title = fig.suptitle(text, y=0.95, va="top", fontsize=plotting.FONT["title"],
+                             fontweight="bold")
+        fig.canvas.draw()
+        box = title.get_window_extent(fig.canvas.get_renderer())
+        margin = 0.05 * plotting.DPI
+        assert box.x0 >= margin and box.x1 <= fig.bbox.x1 - margin, (text, box.extents)

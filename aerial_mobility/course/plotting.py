@@ -247,6 +247,7 @@ OVERSHOOT_MARKED = 2.0             # %: a smaller peak is noise on a settled res
 PATH_ZOOM = 0.9                    # the 3D path box's zoom in its panel (0.8 where squat)
 PATH_SHIFT = 0.3                   # in: the 3D path panel reaches into the column gap
 TITLE_CHARACTERS = 96              # a title line (bold, FONT["title"]) fits the figure's width
+TITLE_WIDTH = FIG_WIDTH - 0.2      # in: and so does its measured width (wide letters)
 
 #: The axis labels (mathtext symbols, units in parentheses).
 LABELS = {"time": "time (s)", "x": "$x$ (m)", "y": "$y$ (m)", "z": "$z$ (m)",
@@ -292,6 +293,23 @@ def _text_width(text):
     font.set_size(LEGEND_FONT, 72)
     font.set_text(plain(text), 0.0)
     return font.get_width_height()[0] / 64 / 72
+
+
+@functools.lru_cache(maxsize=None)
+def _title_width(text):
+    """Width (in) of a title line ``text`` (mathtext markup dropped) in the bold title font."""
+    from matplotlib.font_manager import FontProperties, findfont, get_font
+    font = get_font(findfont(FontProperties(weight="bold")))
+    font.set_size(FONT["title"], 72)
+    font.set_text(plain(text), 0.0)
+    return font.get_width_height()[0] / 64 / 72
+
+
+def _too_long(line):
+    """Whether a comparison figure's title line (words, few symbols) is over
+    :data:`TITLE_CHARACTERS` as a reader sees them or over the figure's width (a line of
+    wide letters is, under 96 characters)."""
+    return len(plain(line)) > TITLE_CHARACTERS or _title_width(line) > TITLE_WIDTH
 
 
 def _columns(labels, width):
@@ -861,18 +879,15 @@ def run_figure(result, reuse=False, pyplot=False):
     return template.fig
 
 
-def _visible_length(text):
-    return len(plain(text))
-
-
 def title_lines(run, width=TITLE_CHARACTERS, omit=()):
     """:func:`figure_title` on lines of at most ``width`` characters as a reader sees
-    them, broken only between its phrases (never inside 'gains K_P = 6 ...' or a vector)."""
+    them, broken only between its phrases (never inside 'gains K_P = 6 ...' or a vector).
+    (``tests/test_figure_layout.py`` checks that every run's lines fit the figure.)"""
     head, words = _title_parts(run, omit)
     lines, line = [], head
     for i, word in enumerate(words):
         piece = word + ("," if i < len(words) - 1 else "")
-        if _visible_length(line) + 1 + _visible_length(piece) > width and line != head:
+        if len(plain(f"{line} {piece}")) > width and line != head:
             lines.append(line)
             line = piece
         else:
@@ -1063,19 +1078,28 @@ def _compare_places(results):
     return places
 
 
-_WORDS = (("theta0", "θ₀"), ("2 pi", "2π"), ("pi/3", "π/3"), ("omega_d", "ω_d"),
-          ("tau_d", "τ_d"), ("sqrt(2)", "√2"), ("yaw_d", "ψ_d"))
+#: The question's words with their symbols typeset (mathtext; a $...$ span never breaks).
+_WORDS = (("omega_d = tau_d = 0", r"$\omega_d = \tau_d = 0$"),
+          ("at total_time 2 pi and 2", "at $T$ = 2π s and 2 s"),
+          ("(t/total_time) pi/3", r"$(t/T)\,\pi/3$"), ("theta0 = pi/3", r"$\theta_0 = \pi/3$"),
+          ("theta/omega", "θ/ω"), ("yaw_d", r"$\psi_d$"), ("a_d", "$a_d$"), ("v_d", "$v_d$"),
+          ("K_I", "$K_I$"), ("sqrt(2)", "√2"), ("2 pi", "2π"), ("pi/3", "π/3"))
 
 
 def compare_title(results):
     from .experiments import QUESTIONS
     run = results[0].run
     text = QUESTIONS[run.vehicle][run.question][0].split(" ", 1)[1]
-    for word, symbol in _WORDS:
-        text = text.replace(word, symbol)
-    import textwrap
-    head = f"Part {PART[run.vehicle]}-{run.question}, the {len(results)} runs compared: "
-    return "\n".join(textwrap.wrap(head + text, TITLE_CHARACTERS))
+    words = dict(_WORDS)
+    text = re.sub("|".join(map(re.escape, words)), lambda m: words[m.group(0)], text)  # once
+    head = f"Part {PART[run.vehicle]}-{run.question}, the {len(results)} runs compared:"
+    lines = [head]
+    for word in re.findall(r"(?:\$[^$]*\$|\[[^]]*\]|\S)+", text):   # [a, b] or $...$: one
+        if _too_long(f"{lines[-1]} {word}"):
+            lines.append(word)
+        else:
+            lines[-1] = f"{lines[-1]} {word}"
+    return "\n".join(lines)
 
 
 def compare_figure(results):
