@@ -2,6 +2,7 @@
 and the report against the report of commit cf26c80 (before issue 18), side by side.
 
     python benchmarks/bench_figures.py [--reps 5] [--report-reps 2] [--no-report]
+                                       [--against REV]
 
 Every command runs as a fresh process in a scratch folder (its figures go there, never
 under this tree's figures/), the commands of one comparison interleaved, ``--reps`` times;
@@ -13,8 +14,10 @@ job; within 5 %, the spread of one run): the command with it against the same wi
 both through a ``python -c`` wrapper that sets ``plotting.COMPARE_FIGURE``; the report
 with ``--seeds 20`` at most 1/3 of cf26c80's.
 
-The old report runs from ``git archive cf26c80`` unpacked into the scratch folder (nothing
-is checked out in this tree). Load from other processes slows both sides of a ratio alike
+``--against REV`` also runs both scripts' commands with their figures from commit REV
+(e.g. the one before a change to the figures), alternating with this tree's: what the
+change saved. The old report and REV run from ``git archive`` unpacked into the scratch
+folder (nothing is checked out in this tree). Load from other processes slows both sides of a ratio alike
 only if it is steady: run it on a quiet machine and look at the spread it prints.
 """
 import argparse
@@ -84,11 +87,22 @@ def wrapped(script, args, compare):
     return [sys.executable, "-c", code]
 
 
+def unpacked(rev, folder):
+    """``git archive rev`` of this repository unpacked into ``folder`` (returned)."""
+    folder.mkdir()
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev],
+                             capture_output=True, check=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(folder)], input=archive, check=True)
+    return folder
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--reps", type=int, default=5, help="runs of each script command (5)")
     parser.add_argument("--report-reps", type=int, default=2, help="runs of each report (2)")
     parser.add_argument("--no-report", action="store_true", help="skip the report comparison")
+    parser.add_argument("--against", metavar="REV",
+                        help="also time the scripts with their figures against commit REV")
     args = parser.parse_args()
     py = sys.executable
     print(f"bench_figures: {os.cpu_count()} cores, load average "
@@ -111,12 +125,18 @@ def main():
                     args.reps, scratch)
         ratios["2d.py 2: with / without compare"] = (m["with compare"] / m["without compare"],
                                                      1.05)
+        if args.against:
+            tree = unpacked(args.against, scratch / "against-tree")
+            for script, q in (("2d.py", "2"), ("quadrotor.py", "3")):
+                print(f"python {script} {q} --no-vis, this tree against {args.against}:")
+                m = compare(f"against-{script}{q}",
+                            {"this tree": ([py, str(ROOT / script), q, "--no-vis"], ROOT),
+                             args.against: ([py, str(tree / script), q, "--no-vis"], tree)},
+                            args.reps, scratch)
+                ratios[f"{script} {q}: this tree / {args.against}"] = (
+                    m["this tree"] / m[args.against], 1.0)
         if not args.no_report:
-            old = scratch / "old-tree"
-            old.mkdir()
-            archive = subprocess.run(["git", "-C", str(ROOT), "archive", OLD_COMMIT],
-                                     capture_output=True, check=True).stdout
-            subprocess.run(["tar", "-x", "-C", str(old)], input=archive, check=True)
+            old = unpacked(OLD_COMMIT, scratch / "old-tree")
             report = [py, "-m", "aerial_mobility.course.report", "--seeds", "20",
                       "--out", "out/REPORT.md"]
             print("python -m aerial_mobility.course.report --seeds 20:")

@@ -3,6 +3,7 @@ apart, rise time / overshoot marked, the B-3 disturbance panels, the sweep heat 
 import math
 import os
 import re
+import time
 
 import matplotlib
 
@@ -456,6 +457,89 @@ def test_the_table_is_printed_before_any_figure_is_drawn(monkeypatch, tmp_path):
     assert ("figures (png) in figures/: 2d_q2_setpoint_1_1_tuned_T0.5, "
             "2d_q2_setpoint_1_0_tuned_T0.5, 2d_q2_compare") in out.getvalue()
     assert (tmp_path / "figures" / "2d_q2_compare.png").exists()
+
+
+def children_of(pid):
+    """The pids of the processes whose parent is ``pid`` (from /proc: Linux)."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                stat = open(f"/proc/{entry}/stat").read()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                found.append(int(entry))
+    return found
+
+
+def gone(pid):
+    """No process ``pid`` any more (not even a zombie: nobody reaped it)."""
+    return not os.path.exists(f"/proc/{pid}")
+
+
+def workers_of(server):
+    """The figure process's two workers, once it has started them (it lays out first)."""
+    deadline = time.monotonic() + 60
+    while len(children_of(server.pid)) < 2 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    return children_of(server.pid)
+
+
+def short_runs():
+    return [ex.q2_2d(sp, total_time=0.5) for sp in ((1.0, 1.0), (1.0, 0.0))]
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads /proc (Linux)")
+def test_the_figure_process_draws_every_figure_and_leaves_nothing(tmp_path):
+    """Two workers under the figure process draw the runs' figures; the comparison is
+    drawn too; once the Drawer is left, the figure process and its workers are gone."""
+    runs = short_runs()
+    results = [ex.execute(run, seed=0) for run in runs]
+    with plotting.Drawer(runs, directory=tmp_path, workers=2) as drawer:
+        for result in results:
+            drawer.submit(result)
+        server = drawer.server
+        workers = workers_of(server)
+        paths = drawer.paths()
+    assert [p.name for p in paths] == ["2d_q2_setpoint_1_1_tuned_T0.5.png",
+                                       "2d_q2_setpoint_1_0_tuned_T0.5.png", "2d_q2_compare.png"]
+    assert all(p.stat().st_size > 10_000 for p in paths)
+    assert len(workers) == 2 and server.exitcode == 0
+    assert all(gone(pid) for pid in workers)
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads /proc (Linux)")
+def test_a_failed_job_stops_the_figure_process_and_its_workers(tmp_path):
+    """An error in the job (here: after one run was handed over) stops the figure
+    process and its workers; what was not drawn is dropped."""
+    runs = short_runs()
+    result = ex.execute(runs[0], seed=0)
+    with pytest.raises(ZeroDivisionError):
+        with plotting.Drawer(runs, directory=tmp_path, workers=2) as drawer:
+            drawer.submit(result)
+            server = drawer.server
+            workers = workers_of(server)
+            1 / 0
+    assert len(workers) == 2
+    assert not server.is_alive() and all(gone(pid) for pid in workers)
+    assert not (tmp_path / "2d_q2_compare.png").exists()
+
+
+def failing_plot_run(result, *args, **kwargs):
+    raise ValueError(f"cannot draw {result.run.variant}")
+
+
+def test_an_error_in_a_figure_reaches_the_job(tmp_path, monkeypatch):
+    """A figure that fails in a worker raises its error in the job, from paths()."""
+    monkeypatch.setattr(plotting, "plot_run", failing_plot_run)
+    runs = short_runs()
+    with plotting.Drawer(runs, directory=tmp_path, workers=2) as drawer:
+        for run in runs:
+            drawer.submit(ex.execute(run, seed=0))
+        with pytest.raises(ValueError, match="cannot draw setpoint_1_1_tuned_T0.5"):
+            drawer.paths()
+    assert not drawer.server.is_alive()
 
 
 # --------------------------------------------------------------- issue 27: paste-ready, compared

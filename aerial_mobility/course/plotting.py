@@ -82,7 +82,7 @@ def run_color_int(i):
     return int(run_color(i)[1:], 16)
 
 DPI = 150                    # PNG pixels per inch: 975 px across the 6.5 in column
-PNG_LEVEL = 1                # zlib level: the fastest; files about 15 % larger than at 6
+PNG_LEVEL = 1                # zlib level: the fastest; files about 10 % larger than at 6
 DESIRED = dict(color="black", linestyle=(0, (5, 3)), linewidth=1.1)    # every desired quantity
 REFERENCE = dict(color="#777777", linestyle=(0, (1, 1.5)), linewidth=1.1)  # a reference's own
 DASHES = ((0, (5, 3)), (0, (2, 2)), (0, (7, 2, 1, 2)))                  # per axis, where they share a panel
@@ -921,6 +921,7 @@ def save(fig, path, close=False, output=Output()):
     show it. Returns the path of the first format."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
     written = []
     for ext in output.formats:
         target = path.with_suffix("." + ext)
@@ -928,11 +929,41 @@ def save(fig, path, close=False, output=Output()):
                   if ext == "png" else {"metadata": {"Date": None}} if ext == "pdf" else
                   {"metadata": {"Date": None}})
         with atomic_path(target) as tmp:
-            fig.savefig(tmp, format=ext, **kwargs)
+            if ext == "png" and fig.dpi == output.dpi and isinstance(fig.canvas, FigureCanvasAgg):
+                fig.canvas.draw()             # what savefig draws, without Pillow's encoder
+                Path(tmp).write_bytes(png_bytes(np.asarray(fig.canvas.buffer_rgba()),
+                                                output.dpi))
+            else:
+                fig.savefig(tmp, format=ext, **kwargs)
         written.append(target)
     if (close or matplotlib.get_backend().lower() == "agg") and "matplotlib.pyplot" in sys.modules:
         _pyplot().close(fig)          # a no-op for a figure pyplot does not manage
     return written[0]
+
+
+def png_bytes(rgba, dpi):
+    """The PNG file of an RGBA image ``(rows, columns, 4)`` of uint8: every row unfiltered,
+    zlib at :data:`PNG_LEVEL`, with the resolution (pHYs) and matplotlib's Software text,
+    as savefig writes it. Pillow's encoder, which savefig uses, searched a filter for
+    every row: a third of a figure's time, for files 3 % larger than these."""
+    import struct
+    import zlib
+
+    def chunk(tag, data):
+        return (struct.pack(">I", len(data)) + tag + data
+                + struct.pack(">I", zlib.crc32(tag + data)))
+
+    rows, columns, _ = rgba.shape
+    raw = np.zeros((rows, 1 + 4 * columns), np.uint8)          # byte 0: filter 0 (none)
+    raw[:, 1:] = rgba.reshape(rows, 4 * columns)
+    per_metre = round(dpi / 0.0254)
+    software = f"Software\0Matplotlib version{matplotlib.__version__}, https://matplotlib.org/"
+    return b"".join([b"\x89PNG\r\n\x1a\n",
+                     chunk(b"IHDR", struct.pack(">IIBBBBB", columns, rows, 8, 6, 0, 0, 0)),
+                     chunk(b"pHYs", struct.pack(">IIB", per_metre, per_metre, 1)),
+                     chunk(b"tEXt", software.encode("latin-1")),
+                     chunk(b"IDAT", zlib.compress(raw, PNG_LEVEL)),
+                     chunk(b"IEND", b"")])
 
 
 def plot_run(result, directory=FIGURE_DIR, show=False, output=Output()):
@@ -991,12 +1022,18 @@ COMPARE_FIGURE = True
 
 
 class Drawer:
-    """Draws and saves the figures of a question's runs, in worker processes while the
-    main process simulates the next run (Linux, several runs, more than one core), else
-    in this process when :meth:`paths` is asked (after the table is printed); then the
-    question's comparison figure (``compare``, with two runs or more).
+    """Draws and saves the figures of a question's runs: in a figure process of their own
+    while this process simulates (Linux, several runs, more than one core), else in this
+    process when :meth:`paths` is asked (after the table is printed); then the question's
+    comparison figure (``compare``, with two runs or more).
 
-    Use as a context manager: the workers are stopped on leaving it, also on an error.
+    The figure process (:func:`_serve`) is forked before anything is simulated. It lays the
+    figures out (:func:`prepare`: importing matplotlib, the first draw) while this process
+    simulates, then draws each run's figure in its two workers as the run arrives. (Laid
+    out here instead, the simulation waited for the layout: 0.35 s of a B-3 job.)
+
+    Use as a context manager: the figure process and its workers are stopped on leaving
+    it, also on an error (what was not drawn yet is dropped).
     """
 
     def __init__(self, runs, directory=FIGURE_DIR, show=False, workers=None, output=Output(),
@@ -1007,48 +1044,141 @@ class Drawer:
         if workers is None:
             workers = min(2, cores) if (len(runs) > 1 and not show and cores > 1
                                          and sys.platform.startswith("linux")) else 0
-        self.directory, self.show, self.pending, self.pool = directory, show, [], None
+        self.directory, self.show, self.pending, self.server = directory, show, [], None
+        self.reply = None
         self.output, self.compare, self.results = output, compare and len(runs) > 1, []
         if workers:
-            import concurrent.futures
             import multiprocessing
-            prepare(runs)
-            self.pool = concurrent.futures.ProcessPoolExecutor(
-                workers, multiprocessing.get_context("fork"), initializer=_quiet_worker)
+            context = multiprocessing.get_context("fork")
+            self.conn, theirs = context.Pipe()
+            self.server = context.Process(target=_serve, name="aerial_mobility figures",
+                                          args=(theirs, runs, directory, output, workers))
+            self.server.start()
+            theirs.close()
+            import queue
+            import threading
+            self.outbox = queue.SimpleQueue()
+            self.sender = threading.Thread(target=self._send, name="figures", daemon=True)
+            self.sender.start()
 
     def submit(self, result):
         self.results.append(result)
-        if self.pool is None:
+        if self.server is None:
             self.pending.append(result)
         else:
-            self.pending.append(self.pool.submit(plot_run, result, self.directory, False,
-                                                 self.output))
+            self.outbox.put(result)
+
+    def _send(self):
+        """Hand each result to the figure process, from a thread of its own: a pickled
+        Result (0.1-0.4 MB) is more than a pipe holds, and the simulation would wait
+        until the figure process reads it, after its layout."""
+        while True:
+            item = self.outbox.get()
+            try:
+                self.conn.send(item)
+            except OSError:                     # it ended: paths() tells why
+                return
+            if isinstance(item, tuple):         # ("end", whether it draws the comparison)
+                return
 
     def paths(self):
         """The paths in the order the results were submitted, then the comparison
-        figure's (waits for the workers)."""
-        if self.pool is None:
+        figure's (waits for the figure process)."""
+        if self.server is None:
             paths = [plot_run(r, self.directory, self.show, self.output) for r in self.pending]
             if self.compare:
                 paths.append(plot_compare(self.results, self.directory, self.output))
             return paths
-        # The comparison figure is drawn here, in the main process, while the workers still
-        # draw the last runs' figures: queued behind them it would add its whole time to
-        # the job's (issue 27, point 6; benchmarks/bench_figures.py measures it). Tried: a
-        # worker of its own, forked before prepare() to lay the figure out early: 1.26x
-        # the job's CPU without the figure (here: 1.11x) and no wall time saved (1.08x
-        # against 1.12x, 8 alternating runs: within their spread).
-        compare = ([plot_compare(self.results, self.directory, self.output)]
-                   if self.compare else [])
-        return [future.result() for future in self.pending] + compare
+        # The comparison figure is drawn where a core is free: here while the figure
+        # process still lays out (all runs simulated before it is ready: A-2's 0.06 s of
+        # simulation against its 0.3 s of layout), else there, while its workers draw the
+        # last runs' figures. Queued behind those it would add its whole time to the job's.
+        here = self.compare and self._message(block=False) is None
+        self.outbox.put(("end", self.compare and not here))
+        compare = [plot_compare(self.results, self.directory, self.output)] if here else []
+        self.sender.join()
+        return self._message(block=True) + compare
+
+    def _message(self, block):
+        """The figure process's paths once it sent them (None while it has not, or has
+        only said it is ready without ``block``); its error is raised here."""
+        while self.reply is None:
+            while not self.conn.poll(0.2 if block else 0):
+                if not block:
+                    return None
+                if not self.server.is_alive():
+                    raise RuntimeError(f"the figure process ended (exit code "
+                                       f"{self.server.exitcode}) before its figures were saved")
+            kind, value = self.conn.recv()
+            if kind == "error":
+                raise value
+            if kind == "paths":
+                self.reply = value
+            elif not block:
+                return kind                     # "ready": laid out, its workers are up
+        return self.reply
 
     def __enter__(self):
         return self
 
     def __exit__(self, *exc):
-        if self.pool is not None:
-            self.pool.shutdown(wait=True, cancel_futures=exc[0] is not None)
+        if self.server is not None:
+            if exc[0] is not None and self.server.is_alive():
+                self.server.terminate()         # SIGTERM: it drops what is left, stops its workers
+            self.server.join(SERVER_WAIT)
+            if self.server.is_alive():
+                self.server.kill()
+                self.server.join()
+            self.conn.close()
         return False
+
+
+SERVER_WAIT = 30.0          # s: the figure process ends on its own well before (it is done)
+
+
+def _serve(conn, runs, directory, output, workers):
+    """The figure process of a :class:`Drawer`: lay the figures of ``runs`` out and say
+    ``("ready", None)``; draw each Result ``conn`` brings in ``workers`` forked workers,
+    until ``("end", compare)`` comes; then the comparison figure here if ``compare``;
+    reply ``("paths", paths)`` or ``("error", exception)``. SIGTERM (the job failed or
+    was interrupted) drops the figures not begun."""
+    import concurrent.futures
+    import multiprocessing
+    import signal
+
+    def stop(signum, frame):
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)      # once: the workers are stopped
+        raise SystemExit(0)
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)          # Ctrl-C is the main process's
+    signal.signal(signal.SIGTERM, stop)
+    use_backend(show=False)
+    pool = None
+    try:
+        prepare(runs)
+        pool = concurrent.futures.ProcessPoolExecutor(
+            workers, multiprocessing.get_context("fork"), initializer=_quiet_worker)
+        conn.send(("ready", None))
+        pending, results = [], []
+        while not isinstance(result := conn.recv(), tuple):
+            results.append(result)
+            pending.append(pool.submit(plot_run, result, directory, False, output))
+        compare = [plot_compare(results, directory, output)] if result[1] else []
+        reply = ("paths", [future.result() for future in pending] + compare)
+    except (EOFError, SystemExit):
+        reply = None                                       # nobody waits for the figures
+    except Exception as exc:                               # noqa: BLE001 - raised there
+        reply = ("error", exc)
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=reply is None)
+    if reply is not None:
+        try:
+            conn.send(reply)
+        except OSError:                                    # nobody waits any more
+            pass
+        except Exception:                                  # noqa: BLE001 - an unpicklable error
+            conn.send(("error", RuntimeError(f"figures: {reply[1]!r}")))
 
 
 # ------------------------------------------------------------ comparisons
