@@ -526,6 +526,19 @@ def test_a_failed_job_stops_the_figure_process_and_its_workers(tmp_path):
     assert not (tmp_path / "2d_q2_compare.png").exists()
 
 
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads /proc (Linux)")
+def test_a_drawer_left_without_its_paths_stops_the_figure_process(tmp_path):
+    """Left without asking for the paths (nothing waits for them), the figure process
+    and its workers are stopped, not waited for."""
+    runs = short_runs()
+    with plotting.Drawer(runs, directory=tmp_path, workers=2) as drawer:
+        drawer.submit(ex.execute(runs[0], seed=0))
+        server = drawer.server
+        workers = workers_of(server)
+    assert len(workers) == 2
+    assert server.exitcode is not None and all(gone(pid) for pid in workers)
+
+
 def failing_plot_run(result, *args, **kwargs):
     raise ValueError(f"cannot draw {result.run.variant}")
 

@@ -35,6 +35,7 @@ import math
 import os
 import re
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -985,12 +986,22 @@ def show():
 
 
 def _quiet_worker():
-    """Figure workers leave Ctrl-C to the main process (one line, no worker tracebacks)
-    and open their own font files (:func:`own_fonts`)."""
+    """Figure workers leave Ctrl-C to the main process (one line, no worker tracebacks),
+    open their own font files (:func:`own_fonts`) and end with the process that forked
+    them, if that one is killed (nothing would give them work, or stop them, again)."""
     import signal
+    import threading
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     use_backend(show=False)
     own_fonts()
+    parent = os.getppid()
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="parent watch", daemon=True).start()
 
 
 def own_fonts():
@@ -1045,14 +1056,15 @@ class Drawer:
             workers = min(2, cores) if (len(runs) > 1 and not show and cores > 1
                                          and sys.platform.startswith("linux")) else 0
         self.directory, self.show, self.pending, self.server = directory, show, [], None
-        self.reply = None
+        self.reply, self.ended = None, False
         self.output, self.compare, self.results = output, compare and len(runs) > 1, []
         if workers:
             import multiprocessing
             context = multiprocessing.get_context("fork")
             self.conn, theirs = context.Pipe()
             self.server = context.Process(target=_serve, name="aerial_mobility figures",
-                                          args=(theirs, runs, directory, output, workers))
+                                          args=(theirs, self.conn, runs, directory, output,
+                                                workers))
             self.server.start()
             theirs.close()
             import queue
@@ -1095,6 +1107,7 @@ class Drawer:
         # last runs' figures. Queued behind those it would add its whole time to the job's.
         here = self.compare and self._message(block=False) is None
         self.outbox.put(("end", self.compare and not here))
+        self.ended = True
         compare = [plot_compare(self.results, self.directory, self.output)] if here else []
         self.sender.join()
         return self._message(block=True) + compare
@@ -1123,7 +1136,7 @@ class Drawer:
 
     def __exit__(self, *exc):
         if self.server is not None:
-            if exc[0] is not None and self.server.is_alive():
+            if (exc[0] is not None or not self.ended) and self.server.is_alive():
                 self.server.terminate()         # SIGTERM: it drops what is left, stops its workers
             self.server.join(SERVER_WAIT)
             if self.server.is_alive():
@@ -1136,12 +1149,13 @@ class Drawer:
 SERVER_WAIT = 30.0          # s: the figure process ends on its own well before (it is done)
 
 
-def _serve(conn, runs, directory, output, workers):
+def _serve(conn, ours, runs, directory, output, workers):
     """The figure process of a :class:`Drawer`: lay the figures of ``runs`` out and say
     ``("ready", None)``; draw each Result ``conn`` brings in ``workers`` forked workers,
     until ``("end", compare)`` comes; then the comparison figure here if ``compare``;
     reply ``("paths", paths)`` or ``("error", exception)``. SIGTERM (the job failed or
-    was interrupted) drops the figures not begun."""
+    was interrupted) drops the figures not begun; so does the job's end of the pipe
+    closing (``ours``, inherited through fork, is closed here so that it can)."""
     import concurrent.futures
     import multiprocessing
     import signal
@@ -1150,6 +1164,7 @@ def _serve(conn, runs, directory, output, workers):
         signal.signal(signal.SIGTERM, signal.SIG_IGN)      # once: the workers are stopped
         raise SystemExit(0)
 
+    ours.close()
     signal.signal(signal.SIGINT, signal.SIG_IGN)          # Ctrl-C is the main process's
     signal.signal(signal.SIGTERM, stop)
     use_backend(show=False)
