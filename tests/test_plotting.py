@@ -539,6 +539,31 @@ def test_a_drawer_left_without_its_paths_stops_the_figure_process(tmp_path):
     assert server.exitcode is not None and all(gone(pid) for pid in workers)
 
 
+def slow_manager_thread(original):
+    def init(self, *args):
+        time.sleep(1.0)          # the window between forking the pool's workers and its thread
+        original(self, *args)
+    return init
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads /proc (Linux)")
+def test_a_job_failing_while_the_workers_start_stops_them(tmp_path, monkeypatch):
+    """The job's SIGTERM in the window between the pool forking its workers and starting
+    the thread that joins them (widened here to 1 s) waits until the pool is up: the
+    figure process ends on its own (exit 0; stopped in that window it hung on its
+    workers until killed 30 s later) and leaves nothing."""
+    import concurrent.futures.process as pool
+    monkeypatch.setattr(pool._ExecutorManagerThread, "__init__",
+                        slow_manager_thread(pool._ExecutorManagerThread.__init__))
+    with pytest.raises(ZeroDivisionError):
+        with plotting.Drawer(short_runs(), directory=tmp_path, workers=2) as drawer:
+            server = drawer.server
+            workers = workers_of(server)
+            1 / 0
+    assert len(workers) == 2 and server.exitcode == 0
+    assert all(gone(pid) for pid in workers)
+
+
 def failing_plot_run(result, *args, **kwargs):
     raise ValueError(f"cannot draw {result.run.variant}")
 

@@ -236,7 +236,7 @@ def _metrics_line(result):
 # Figures are drawn at the width of a text column (COLUMN = 6.5 in) with fonts of
 # at least MIN_POINTS there: pasted at that width, nothing needs scaling.
 FIG_WIDTH = COLUMN                 # in
-LEFT, RIGHT, TOP, BOTTOM = 0.66, 0.12, 0.52, 0.3   # in: y labels (d-hat's accent); title; footer
+LEFT, RIGHT, TOP, BOTTOM = 0.70, 0.12, 0.52, 0.3   # in: y labels (d-hat's accent); title; footer
 COL_GAP = 0.68                     # in between the two columns: the right panel's y label
 LEGEND_BAND, PANEL, TICK_BAND = 0.36, 0.92, 0.34  # in per row: legend, axes, x ticks + label
 ROW = LEGEND_BAND + PANEL + TICK_BAND
@@ -246,7 +246,7 @@ LEGEND_FONT = FONT["legend"]       # pt: legends are sized from it
 MEAN_WINDOW = 0.1                  # s: the moving mean drawn over noisy rotor forces and d_hat
 OVERSHOOT_MARKED = 2.0             # %: a smaller peak is noise on a settled response: not marked
 PATH_ZOOM = 0.9                    # the 3D path box's zoom in its panel (0.8 where squat)
-PATH_SHIFT = 0.3                   # in: the 3D path panel reaches into the column gap
+PATH_SHIFT = 0.32                  # in: the 3D path panel reaches into the column gap
 TITLE_CHARACTERS = 96              # a title line (bold, FONT["title"]) fits the figure's width
 TITLE_WIDTH = FIG_WIDTH - 0.2      # in: and so does its measured width (wide letters)
 
@@ -992,6 +992,8 @@ def _quiet_worker():
     import signal
     import threading
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)         # not the figure process's handler
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
     use_backend(show=False)
     own_fonts()
     parent = os.getppid()
@@ -1171,8 +1173,15 @@ def _serve(conn, ours, runs, directory, output, workers):
     pool = None
     try:
         prepare(runs)
-        pool = concurrent.futures.ProcessPoolExecutor(
-            workers, multiprocessing.get_context("fork"), initializer=_quiet_worker)
+        # not while the pool starts: stopped between forking its workers and starting the
+        # thread that joins them, it would leave them behind
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
+        try:
+            pool = concurrent.futures.ProcessPoolExecutor(
+                workers, multiprocessing.get_context("fork"), initializer=_quiet_worker)
+            pool.submit(int).result()                      # its workers and thread are up
+        finally:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
         conn.send(("ready", None))
         pending, results = [], []
         while not isinstance(result := conn.recv(), tuple):
