@@ -31,13 +31,15 @@ import zipfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-#: The quick suite: model printouts, both vehicles, metrics, trajectories, the release, the
-#: platform checks. The release's two slow tests (the student release's whole suite, and
+#: The quick suite: model printouts, both vehicles, metrics, trajectories, the figures'
+#: layout (text positions move between matplotlib releases), the release, the platform
+#: checks. The release's two slow tests (the student release's whole suite, and
 #: its grading) are left out: the stage grades the release and the solution itself, with
 #: the bundle on the lowest Python.
 QUICK = ["tests/test_reference_printout.py", "tests/test_quadrotor_2d.py",
          "tests/test_quadrotor.py", "tests/test_metrics.py", "tests/test_trajectories.py",
-         "tests/test_math_utils.py", "tests/instructor/test_release.py",
+         "tests/test_math_utils.py", "tests/test_figure_layout.py",
+         "tests/instructor/test_release.py",
          "tests/instructor/test_platforms.py",
          "--deselect", "tests/instructor/test_release.py::"
          "test_in_the_release_infrastructure_passes_and_exactly_the_problem_tests_fail",
