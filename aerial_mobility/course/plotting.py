@@ -1068,6 +1068,7 @@ class Drawer:
                                           args=(theirs, self.conn, runs, directory, output,
                                                 workers))
             self.server.start()
+            self.started = time.monotonic()
             theirs.close()
             import queue
             import threading
@@ -1104,10 +1105,12 @@ class Drawer:
                 paths.append(plot_compare(self.results, self.directory, self.output))
             return paths
         # The comparison figure is drawn where a core is free: here while the figure
-        # process still lays out (all runs simulated before it is ready: A-2's 0.06 s of
-        # simulation against its 0.3 s of layout), else there, while its workers draw the
-        # last runs' figures. Queued behind those it would add its whole time to the job's.
-        here = self.compare and self._message(block=False) is None
+        # process still lays out, if the runs took less than LAYOUT_AHEAD (A-2: 0.06 s
+        # of simulation against 0.3-0.4 s of layout; drawing here costs matplotlib's import
+        # too); else there, while its workers draw the last runs' figures (B-3: 0.5 s of
+        # simulation, 0.6 s of layout). Queued behind those it would add its whole time.
+        here = (self.compare and time.monotonic() - self.started < LAYOUT_AHEAD
+                and self._message(block=False) is None)
         self.outbox.put(("end", self.compare and not here))
         self.ended = True
         compare = [plot_compare(self.results, self.directory, self.output)] if here else []
@@ -1149,6 +1152,7 @@ class Drawer:
 
 
 SERVER_WAIT = 30.0          # s: the figure process ends on its own well before (it is done)
+LAYOUT_AHEAD = 0.2          # s: runs done sooner leave a core idle for the comparison here
 
 
 def _serve(conn, ours, runs, directory, output, workers):
