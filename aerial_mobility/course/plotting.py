@@ -286,31 +286,35 @@ def plain(text):
 
 
 @functools.lru_cache(maxsize=None)
-def _text_width(text):
-    """Width (in) of ``text`` (mathtext markup dropped) in the legend font, measured with
-    the font itself."""
+def _text_width(text, points=LEGEND_FONT, weight="normal"):
+    """Width (in) of ``text`` (mathtext markup dropped) in the font of ``points`` and
+    ``weight`` (the legend font unless told), measured with the font itself."""
     from matplotlib.font_manager import FontProperties, findfont, get_font
-    font = get_font(findfont(FontProperties()))
-    font.set_size(LEGEND_FONT, 72)
-    font.set_text(plain(text), 0.0)
-    return font.get_width_height()[0] / 64 / 72
-
-
-@functools.lru_cache(maxsize=None)
-def _title_width(text):
-    """Width (in) of a title line ``text`` (mathtext markup dropped) in the bold title font."""
-    from matplotlib.font_manager import FontProperties, findfont, get_font
-    font = get_font(findfont(FontProperties(weight="bold")))
-    font.set_size(FONT["title"], 72)
+    font = get_font(findfont(FontProperties(weight=weight)))
+    font.set_size(points, 72)
     font.set_text(plain(text), 0.0)
     return font.get_width_height()[0] / 64 / 72
 
 
 def _too_long(line):
     """Whether a comparison figure's title line (words, few symbols) is over
-    :data:`TITLE_CHARACTERS` as a reader sees them or over the figure's width (a line of
-    wide letters is, under 96 characters)."""
-    return len(plain(line)) > TITLE_CHARACTERS or _title_width(line) > TITLE_WIDTH
+    :data:`TITLE_CHARACTERS` as a reader sees them or over the figure's width in the bold
+    title font (a line of wide letters is, under 96 characters)."""
+    return (len(plain(line)) > TITLE_CHARACTERS
+            or _text_width(line, FONT["title"], "bold") > TITLE_WIDTH)
+
+
+def _break_lines(head, pieces, too_long):
+    """``head`` and then ``pieces`` joined by spaces, a new line before each piece that
+    would make its line ``too_long`` (never one right after ``head``)."""
+    lines, line = [], head
+    for piece in pieces:
+        if too_long(f"{line} {piece}") and line != head:
+            lines.append(line)
+            line = piece
+        else:
+            line = f"{line} {piece}"
+    return "\n".join(lines + [line])
 
 
 def _columns(labels, width):
@@ -885,15 +889,8 @@ def title_lines(run, width=TITLE_CHARACTERS, omit=()):
     them, broken only between its phrases (never inside 'gains K_P = 6 ...' or a vector).
     (``tests/test_figure_layout.py`` checks that every run's lines fit the figure.)"""
     head, words = _title_parts(run, omit)
-    lines, line = [], head
-    for i, word in enumerate(words):
-        piece = word + ("," if i < len(words) - 1 else "")
-        if len(plain(f"{line} {piece}")) > width and line != head:
-            lines.append(line)
-            line = piece
-        else:
-            line = f"{line} {piece}"
-    return "\n".join(lines + [line])
+    pieces = [word + ("," if i < len(words) - 1 else "") for i, word in enumerate(words)]
+    return _break_lines(head, pieces, lambda line: len(plain(line)) > width)
 
 
 def figure_path(run, directory=FIGURE_DIR):
@@ -1251,13 +1248,8 @@ def compare_title(results):
     words = dict(_WORDS)
     text = re.sub("|".join(map(re.escape, words)), lambda m: words[m.group(0)], text)  # once
     head = f"Part {PART[run.vehicle]}-{run.question}, the {len(results)} runs compared:"
-    lines = [head]
-    for word in re.findall(r"(?:\$[^$]*\$|\[[^]]*\]|\S)+", text):   # [a, b] or $...$: one
-        if _too_long(f"{lines[-1]} {word}"):
-            lines.append(word)
-        else:
-            lines[-1] = f"{lines[-1]} {word}"
-    return "\n".join(lines)
+    words = re.findall(r"(?:\$[^$]*\$|\[[^]]*\]|\S)+", text)    # [a, b] or $...$: one word
+    return _break_lines(head, words, _too_long)
 
 
 def compare_figure(results):
